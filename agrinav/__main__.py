@@ -1,0 +1,3 @@
+from agrinav.cli import main
+
+raise SystemExit(main())

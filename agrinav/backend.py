@@ -1,0 +1,35 @@
+"""The small common interface every back end offers (DESIGN.md, "Layout").
+
+Batch: ``run(stream) -> Trajectory``. Streaming: ``push(measurement)`` returns a new
+:class:`~agrinav.trajectory.Estimate` when one is ready (None otherwise). ``compare`` and the
+CLI reach back ends only through these two protocols.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from agrinav.stream import Measurement, MeasurementStream
+from agrinav.trajectory import Estimate, Trajectory
+
+
+@runtime_checkable
+class BatchEstimator(Protocol):
+    name: str
+
+    def run(self, stream: MeasurementStream) -> Trajectory:
+        """Estimate the whole run."""
+        ...
+
+
+@runtime_checkable
+class StreamingEstimator(Protocol):
+    name: str
+
+    def push(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (time order); return the newest estimate when one is due."""
+        ...
+
+    def latest(self) -> Estimate | None:
+        """The newest estimate so far."""
+        ...

@@ -1,0 +1,85 @@
+"""A back end's result: the estimated trajectory of the tractor (and its implement)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One estimate, as a streaming back end returns it.
+
+    Attributes:
+        t_s: time, s since the stream's t0.
+        pos_enu_m: (3,) tractor origin in the global frame, m.
+        vel_enu_mps: (3,) velocity, m/s.
+        heading_rad: heading, rad CCW from East.
+        sigma_en_m: (2,) one-sigma East/North position uncertainty, m.
+        dead_reckoning: True while no GPS position has been used for a while (outage).
+    """
+
+    t_s: float
+    pos_enu_m: np.ndarray
+    vel_enu_mps: np.ndarray
+    heading_rad: float
+    sigma_en_m: np.ndarray
+    dead_reckoning: bool = False
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A whole estimated trajectory (K estimates), in the stream's global frame.
+
+    Attributes:
+        name: the estimator's name (``ekf``, ``fg-batch``, ``gps`` ...).
+        t0_ns: time origin, UNIX ns; ``t_s`` are seconds since it.
+        crs: the global frame's CRS.
+        t_s: (K,) times, s, increasing.
+        pos_enu_m: (K, 3) tractor origin, m.
+        vel_enu_mps: (K, 3) velocity, m/s.
+        heading_rad: (K,) heading, rad CCW from East.
+        sigma_en_m: (K, 2) one-sigma East/North position uncertainty, m (NaN if unknown).
+        implement_pos_enu_m: (K, 3) implement working point, m, or None.
+        dead_reckoning: (K,) bool, True while bridging a GPS outage.
+    """
+
+    name: str
+    t0_ns: int
+    crs: str
+    t_s: np.ndarray
+    pos_enu_m: np.ndarray
+    vel_enu_mps: np.ndarray
+    heading_rad: np.ndarray
+    sigma_en_m: np.ndarray
+    implement_pos_enu_m: np.ndarray | None = None
+    dead_reckoning: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def with_implement(self, implement_pos_enu_m: np.ndarray) -> Trajectory:
+        return replace(self, implement_pos_enu_m=implement_pos_enu_m)
+
+    def renamed(self, name: str) -> Trajectory:
+        return replace(self, name=name)
+
+    @staticmethod
+    def from_estimates(name: str, t0_ns: int, crs: str, estimates: list[Estimate]) -> Trajectory:
+        """Stack streaming estimates into a trajectory."""
+        if not estimates:
+            z = np.zeros((0, 3))
+            return Trajectory(name, t0_ns, crs, np.zeros(0), z, z.copy(), np.zeros(0),
+                              np.zeros((0, 2)), None, np.zeros(0, dtype=bool))
+        return Trajectory(
+            name=name,
+            t0_ns=t0_ns,
+            crs=crs,
+            t_s=np.array([e.t_s for e in estimates]),
+            pos_enu_m=np.array([e.pos_enu_m for e in estimates], dtype=float),
+            vel_enu_mps=np.array([e.vel_enu_mps for e in estimates], dtype=float),
+            heading_rad=np.array([e.heading_rad for e in estimates], dtype=float),
+            sigma_en_m=np.array([e.sigma_en_m for e in estimates], dtype=float),
+            dead_reckoning=np.array([e.dead_reckoning for e in estimates], dtype=bool),
+        )

@@ -1,0 +1,1 @@
+"""Comparison harness: metrics (CEP95 absolute/relative), runner, reports."""
