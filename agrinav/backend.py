@@ -7,10 +7,33 @@ CLI reach back ends only through these two protocols.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+from agrinav.config import ReceiverModel, VehicleConfig
 from agrinav.stream import Measurement, MeasurementStream
 from agrinav.trajectory import Estimate, Trajectory
+
+
+@dataclass(frozen=True)
+class StreamSetup:
+    """What a streaming back end needs before the first measurement arrives.
+
+    Attributes:
+        t0_ns: time origin of the records' ``t_s``, UNIX ns.
+        crs: the global frame's CRS.
+        vehicle: geometry (lever arms, hitch).
+        receiver: the cheap receiver's error model.
+    """
+
+    t0_ns: int
+    crs: str
+    vehicle: VehicleConfig
+    receiver: ReceiverModel
+
+    @staticmethod
+    def of(stream: MeasurementStream) -> StreamSetup:
+        return StreamSetup(stream.t0_ns, stream.crs, stream.vehicle, stream.receiver)
 
 
 @runtime_checkable
