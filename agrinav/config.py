@@ -325,7 +325,7 @@ class MagCalibration:
                                                          (0.0, 0.0, 1.0))
     heading_offset_rad: float = 0.0
     course_delay_s: float = 0.0
-    residual_rms_rad: float = float("nan")
+    residual_rms_rad: float | None = None
 
 
 @dataclass(frozen=True)
@@ -369,7 +369,8 @@ class Calibration:
                 soft_iron=soft,
                 heading_offset_rad=_num(m, "heading_offset_rad", where, 0.0),
                 course_delay_s=_num(m, "course_delay_s", where, 0.0),
-                residual_rms_rad=float(m.get("residual_rms_rad", float("nan"))),
+                residual_rms_rad=(None if m.get("residual_rms_rad") is None
+                                  else _num(m, "residual_rms_rad", where)),
             )
         if "mounting" in obj:
             m = obj["mounting"]
