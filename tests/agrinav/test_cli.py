@@ -1,0 +1,58 @@
+"""The agrinav CLI frame: help, usage errors, exit codes, progress habits."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+
+import pytest
+
+from agrinav.cli import main
+from agrinav.console import Progress
+
+
+def test_help_lists_commands(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "COMMAND" in capsys.readouterr().out
+
+
+def test_no_command_is_usage_error():
+    assert main([]) == 2
+
+
+def test_unknown_command_exits_2_with_one_line(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["frobnicate"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "frobnicate" in err[0]
+
+
+def test_python_dash_m_entry_point():
+    out = subprocess.run([sys.executable, "-m", "agrinav", "--version"], capture_output=True,
+                         text=True, check=False)
+    assert out.returncode == 0 and out.stdout.startswith("agrinav ")
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_draws_only_on_a_terminal_and_not_quiet():
+    tty = _Tty()
+    p = Progress(10, "work", stream=tty, delay_s=0.0)
+    p.update(5)
+    p.close()
+    assert "work [" in tty.getvalue() and "50.0%" in tty.getvalue()
+    quiet = _Tty()
+    q = Progress(10, "work", quiet=True, stream=quiet, delay_s=0.0)
+    q.update(5)
+    assert quiet.getvalue() == ""
+    pipe = io.StringIO()
+    r = Progress(10, "work", stream=pipe, delay_s=0.0)
+    r.update(5)
+    assert pipe.getvalue() == ""
