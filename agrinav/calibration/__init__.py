@@ -1,0 +1,1 @@
+"""Calibration of the IMU installation and the magnetometer (paper Section III)."""
