@@ -48,6 +48,8 @@ _SCHEMA_FIELDS: dict[str, tuple[FieldSpec, tuple[str, ...], str]] = {
             "sigma_east_m": "number",
             "sigma_north_m": "number",
             "sigma_up_m": "number",
+            "rtklib_q": "integer",
+            "vel_enu_mps": 3,
         },
         ("t_ns", "latitude_deg", "longitude_deg", "altitude_m"),
         "GNSS position fix; altitude ellipsoidal (WGS84), fix_quality is the NMEA GGA code.",
