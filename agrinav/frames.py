@@ -134,3 +134,37 @@ def enu_to_geodetic(pos_enu_m: np.ndarray, crs: str) -> np.ndarray:
     t = _transformer(crs, True)
     lon, lat = t.transform(p[..., 0], p[..., 1])
     return np.stack([np.asarray(lat, dtype=float), np.asarray(lon, dtype=float), p[..., 2]], -1)
+
+
+def level_from_tractor(roll_rad, pitch_rad) -> np.ndarray:
+    """``Ry(pitch) Rx(roll)``: tractor axes to the level heading frame (x horizontal along
+    the heading, z up); the global frame is one more ``Rz(heading)`` away. (..., 3, 3)."""
+    return rot_y(pitch_rad) @ rot_x(roll_rad)
+
+
+def euler_rate_matrix(roll_rad, pitch_rad) -> np.ndarray:
+    """Eq. (9): the matrix E that maps body rates (tractor axes, rad/s) to the ZYX Euler
+    angle rates [droll, dpitch, dyaw]/dt, eq. (8). Singular at pitch = +-90 deg. (..., 3, 3)."""
+    sf, cf = np.sin(roll_rad), np.cos(roll_rad)
+    tt, ct = np.tan(pitch_rad), np.cos(pitch_rad)
+    o, z = np.ones_like(sf), np.zeros_like(sf)
+    return np.stack([np.stack([o, sf * tt, cf * tt], -1),
+                     np.stack([z, cf, -sf], -1),
+                     np.stack([z, sf / ct, cf / ct], -1)], -2)
+
+
+def mounting_matrix(mounting_rpy_rad) -> np.ndarray:
+    """Rotation from IMU case axes to tractor axes for a mounting (roll, pitch, yaw) of the
+    case relative to the tractor (rad): ``v_tractor = M @ v_case`` with ``M = R(rpy)``
+    (VehicleConfig.imu_mounting_rpy_rad). (3, 3)."""
+    r, p, y = (float(v) for v in mounting_rpy_rad)
+    return rot_rpy(r, p, y)
+
+
+def resolve_crs(crs: str | None, lat_deg: float, lon_deg: float) -> str:
+    """The global frame's CRS: ``crs`` when given (any EPSG code / pyproj string, checked to
+    be projected), else the UTM zone of the point (deg). Raises InputError when unusable."""
+    if crs is None or str(crs).strip() == "":
+        return utm_crs_for(lat_deg, lon_deg)
+    _transformer(str(crs), False)  # validates: unknown or geographic CRSs raise InputError
+    return str(crs)

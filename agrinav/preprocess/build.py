@@ -1,0 +1,262 @@
+"""``build_stream``: a whole run into one :class:`~agrinav.stream.MeasurementStream`, the
+entry point of both back ends, ``agrinav run``, ``compare`` and the online mode.
+
+The IMU path is causal throughout (the same recursions as :mod:`.streaming`), so the online
+mode sees the numbers the batch path gives; see ``streaming.py`` for the few differences.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import numpy as np
+
+from agrinav.config import Calibration, ReceiverModel, VehicleConfig, load_receiver
+from agrinav.errors import ConfigError, InputError
+from agrinav.preprocess.attitude import (
+    AttitudeFilterDesign,
+    estimate_roll_pitch,
+    vehicle_acceleration_tractor,
+)
+from agrinav.preprocess.gps import first_fix_crs, gps_position_block, gps_velocity_block
+from agrinav.preprocess.iir import lowpass1
+from agrinav.preprocess.imu import (
+    accel_level,
+    backward_difference,
+    case_to_tractor,
+    mounting_rpy,
+    specific_force_at_origin,
+    tractor_roll_pitch_from_unit,
+    yaw_rate,
+)
+from agrinav.preprocess.magnetometer import heading_block
+from agrinav.preprocess.settings import PreprocessSettings
+from agrinav.preprocess.speeds import hold_previous, radar_block, wheel_block
+from agrinav.preprocess.tally import Tally
+from agrinav.runformat import Columns, Run
+from agrinav.stream import (
+    GpsVelocityBlock,
+    HitchBlock,
+    ImuBlock,
+    MeasurementStream,
+    SpeedBlock,
+)
+
+CALIBRATION_METADATA = "agrinav.calibration"
+IMU = "imu"
+
+TOPIC_FIX = "/gps/fix"
+TOPIC_VEL = "/gps/velocity"
+TOPIC_IMU = "/imu"
+TOPIC_WHEEL = "/vehicle/wheel_speed"
+TOPIC_RADAR = "/vehicle/radar_speed"
+TOPIC_HITCH = "/vehicle/hitch_angle"
+
+REQUIRED: dict[str, tuple[str, ...]] = {
+    TOPIC_FIX: ("latitude_deg", "longitude_deg", "altitude_m"),
+    TOPIC_VEL: ("speed_mps", "course_deg"),
+    TOPIC_IMU: ("accel_mps2", "gyro_radps"),
+    TOPIC_WHEEL: ("speed_mps",),
+    TOPIC_RADAR: ("speed_mps",),
+    TOPIC_HITCH: ("angle_rad",),
+}
+
+
+def calibration_from_metadata(run: Run) -> Calibration | None:
+    """The calibration the importer stored in the run (metadata ``agrinav.calibration``,
+    ``{"json": ...}``), or None."""
+    rec = run.metadata.get(CALIBRATION_METADATA)
+    if not rec:
+        return None
+    where = f"{run.path} metadata {CALIBRATION_METADATA}"
+    try:
+        obj = json.loads(rec["json"])
+    except (KeyError, TypeError, json.JSONDecodeError):
+        raise ConfigError(f"{where}: expected a 'json' entry holding a JSON object") from None
+    if not isinstance(obj, dict):
+        raise ConfigError(f"{where}: expected a JSON object")
+    return Calibration.from_dict(obj, where=where)
+
+
+def clean_columns(cols: Columns | None, required: Sequence[str], tally: Tally
+                  ) -> Columns | None:
+    """Rows with finite required fields and strictly increasing time; the rest counted.
+
+    The run reader already drops such rows; this guards runs assembled in memory."""
+    if cols is None or len(cols) == 0:
+        return None
+    keep = np.ones(len(cols), dtype=bool)
+    for k in required:
+        if k not in cols.data:
+            raise InputError(f"topic {cols.topic}: field '{k}' missing (expected in every "
+                             f"message)")
+        a = np.asarray(cols.data[k], dtype=float)
+        fin = np.isfinite(a) if a.ndim == 1 else np.all(np.isfinite(a), axis=1)
+        tally.add(cols.topic, f"skipped: '{k}' not finite", int(np.sum(keep & ~fin)))
+        keep &= fin
+    t = np.asarray(cols.t_ns, dtype=np.int64)
+    idx = np.flatnonzero(keep)
+    if idx.size > 1:
+        running = np.maximum.accumulate(t[idx])
+        ok = np.ones(idx.size, dtype=bool)
+        ok[1:] = t[idx][1:] > running[:-1]
+        tally.add(cols.topic, "skipped: time going backwards or duplicated",
+                  int(np.sum(~ok)))
+        idx = idx[ok]
+    if idx.size == len(cols):
+        return cols
+    return cols.select(idx) if idx.size else None
+
+
+def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBlock | None,
+                     gps_vel: GpsVelocityBlock | None) -> np.ndarray | None:
+    """The tractor's signed forward speed (m/s) held at times ``t_s`` (causal): the wheel
+    speed, else the valid radar samples, else the GPS speed (unsigned); None with none."""
+    if wheel is not None and len(wheel):
+        return hold_previous(wheel.t_s, wheel.speed_mps, t_s)
+    if radar is not None and np.any(radar.valid):
+        return hold_previous(radar.t_s[radar.valid], radar.speed_mps[radar.valid], t_s)
+    if gps_vel is not None and len(gps_vel):
+        return hold_previous(gps_vel.t_s, gps_vel.speed_mps, t_s)
+    return None
+
+
+def imu_design_dt_s(t_s: np.ndarray) -> float:
+    """The sample period the IMU filters are designed for: the median interval, s."""
+    if t_s.shape[0] < 2:
+        return 0.01
+    return float(np.median(np.diff(t_s)))
+
+
+def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.ndarray,
+              euler_case_rad: np.ndarray | None, mount_rpy_rad: np.ndarray,
+              vehicle: VehicleConfig, speed_mps: np.ndarray | None, s: PreprocessSettings,
+              tally: Tally, dt_design_s: float | None = None) -> ImuBlock:
+    """The IMU block (paper Section V.C) over a whole run.
+
+    Args:
+        t_s: (N,) sample times, s.
+        accel_case_mps2, gyro_case_radps: (N, 3) specific force (m/s^2) and rates (rad/s),
+            IMU case axes.
+        euler_case_rad: (N, 3) the unit's own roll, pitch, yaw (rad) or None; rows with NaN
+            fall back to the attitude filter.
+        mount_rpy_rad: (3,) case mounting (rad), :func:`.imu.mounting_rpy`.
+        vehicle: lever arm of the IMU.
+        speed_mps: (N,) forward speed at the sample times (m/s) or None.
+        dt_design_s: filter design period, s (default: the median interval).
+    """
+    dt = imu_design_dt_s(t_s) if dt_design_s is None else float(dt_design_s)
+    f_t = case_to_tractor(accel_case_mps2, mount_rpy_rad)
+    w_t = case_to_tractor(gyro_case_radps, mount_rpy_rad)
+    w_s = lowpass1(s.gyro_tau_s, dt).run(w_t)  # light smoothing before differentiating
+    w_dot = backward_difference(t_s, w_s)
+    f_o = specific_force_at_origin(f_t, w_s, w_dot, vehicle.imu_lever_arm_m)
+
+    have_unit = np.zeros(t_s.shape[0], dtype=bool)
+    if euler_case_rad is not None:
+        have_unit = np.all(np.isfinite(euler_case_rad), axis=1)
+    roll = np.zeros(t_s.shape[0])
+    pitch = np.zeros(t_s.shape[0])
+    if np.any(have_unit):
+        e = np.where(have_unit[:, None], euler_case_rad, 0.0)
+        roll, pitch = tractor_roll_pitch_from_unit(e, mount_rpy_rad)
+    if not np.all(have_unit):
+        if speed_mps is None:
+            tally.note(IMU, "no speed sensor: attitude filter without acceleration "
+                            "compensation")
+            v = np.zeros(t_s.shape[0])
+        else:
+            v = lowpass1(s.speed_tau_s, dt).run(speed_mps)
+        v_dot = backward_difference(t_s, v)
+        g_t = f_o - vehicle_acceleration_tractor(w_s, v, v_dot)
+        r_f, p_f = estimate_roll_pitch(w_t, g_t, AttitudeFilterDesign.of(dt, s))
+        roll = np.where(have_unit, roll, r_f)
+        pitch = np.where(have_unit, pitch, p_f)
+        if np.any(have_unit):
+            tally.add(IMU, "euler_rad missing: roll/pitch from the attitude filter",
+                      int(np.sum(~have_unit)))
+    gaps = int(np.sum(np.diff(t_s) > s.max_imu_gap_s)) if t_s.shape[0] > 1 else 0
+    tally.add(IMU, f"gaps longer than {s.max_imu_gap_s:g} s", gaps)
+    return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_t, roll_rad=roll,
+                    pitch_rad=pitch, accel_level_mps2=accel_level(f_o, roll, pitch,
+                                                                  s.gravity_mps2),
+                    yaw_rate_radps=yaw_rate(w_t, roll, pitch))
+
+
+def build_stream(run: Run, crs: str | None = None, calibration: Calibration | None = None,
+                 receiver: ReceiverModel | None = None,
+                 settings: PreprocessSettings | None = None) -> MeasurementStream:
+    """Preprocess a whole run into the measurement stream both back ends consume.
+
+    Args:
+        run: the loaded run (:func:`agrinav.runformat.read_run`).
+        crs: the global frame (any projected CRS, e.g. ``EPSG:2393`` YKJ); default the UTM
+            zone of the first usable fix.
+        calibration: magnetometer / mounting calibration; default the run's metadata record
+            ``agrinav.calibration`` when present.
+        receiver: the cheap receiver's model; default ``run.vehicle.receiver`` loaded with
+            :func:`agrinav.config.load_receiver`.
+        settings: preprocessing constants (default :class:`PreprocessSettings`).
+
+    Raises:
+        InputError: the run has no usable GPS fix; an unknown CRS.
+        ConfigError: the receiver model or a stored calibration cannot be read.
+    """
+    s = settings or PreprocessSettings()
+    tally = Tally()
+    for (topic, reason), n in run.report.skipped.items():
+        tally.add(topic, f"skipped when read: {reason}", n)
+    if run.report.broken_at:
+        tally.note("run file", run.report.broken_at)
+    if calibration is None:
+        calibration = calibration_from_metadata(run)
+    if receiver is None:
+        receiver = load_receiver(run.vehicle.receiver)
+    cols = {t: clean_columns(run.get(t), req, tally) for t, req in REQUIRED.items()}
+    fix = cols[TOPIC_FIX]
+    if fix is None:
+        raise InputError(f"{run.path}: run has no GPS fixes ({TOPIC_FIX}); positioning needs "
+                         f"at least the GPS receiver")
+    t0_ns = run.start_ns
+    crs = first_fix_crs(fix.data, crs)
+    gps_pos = gps_position_block(fix.t_ns, fix.data, t0_ns, crs, tally)
+    if gps_pos is None:
+        raise InputError(f"{run.path}: none of the {len(fix)} GPS fixes is usable (all with "
+                         f"fix quality 0 or invalid coordinates)")
+
+    def t_of(c: Columns) -> np.ndarray:
+        return (np.asarray(c.t_ns, dtype=np.int64) - t0_ns) * 1e-9
+
+    delay = receiver.course_delay_s
+    if calibration is not None and calibration.magnetometer is not None:
+        delay = calibration.magnetometer.course_delay_s
+    vc = cols[TOPIC_VEL]
+    gps_vel = None if vc is None else gps_velocity_block(vc.t_ns, vc.data, t0_ns, delay, tally)
+    wc = cols[TOPIC_WHEEL]
+    wheel = None if wc is None else wheel_block(t_of(wc), wc["speed_mps"])
+    rc = cols[TOPIC_RADAR]
+    radar = None if rc is None else radar_block(t_of(rc), rc["speed_mps"], wheel, s, tally)
+    hc = cols[TOPIC_HITCH]
+    hitch = None if hc is None else HitchBlock(t_s=t_of(hc),
+                                               angle_rad=np.asarray(hc["angle_rad"], float))
+    imu = mag_heading = None
+    ic = cols[TOPIC_IMU]
+    if ic is not None:
+        t_imu = t_of(ic)
+        mount = mounting_rpy(run.vehicle, calibration)
+        euler = ic.data.get("euler_rad") if ic.has("euler_rad") else None
+        imu = imu_block(t_imu, ic["accel_mps2"], ic["gyro_radps"], euler, mount, run.vehicle,
+                        forward_speed_at(t_imu, wheel, radar, gps_vel), s, tally)
+        if ic.has("mag"):
+            mag_t = case_to_tractor(np.asarray(ic.data["mag"], dtype=float), mount)
+            mag_heading = heading_block(t_imu, mag_t, imu.roll_rad, imu.pitch_rad,
+                                        calibration, tally)
+    for name, block in (("gps velocity", gps_vel), ("imu", imu), ("wheel speed", wheel),
+                        ("radar speed", radar), ("hitch angle", hitch)):
+        if block is None:
+            tally.note(name, "sensor absent: block is None")
+    return MeasurementStream(t0_ns=t0_ns, crs=crs, vehicle=run.vehicle, receiver=receiver,
+                             imu=imu, gps_pos=gps_pos, gps_vel=gps_vel, wheel=wheel,
+                             radar=radar, mag_heading=mag_heading, hitch=hitch,
+                             report=tally.report())

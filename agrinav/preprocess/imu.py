@@ -1,0 +1,94 @@
+"""IMU input preprocessing (paper Section V.C): mounting correction, Euler rates eq. (8)-(9)
+and the acceleration compensation of eq. (10).
+
+Arrays carry a leading sample axis: vectors (N, 3) in tractor axes (x forward, y left,
+z up), angles (N,) in rad, times (N,) in s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agrinav.config import Calibration, VehicleConfig
+from agrinav.frames import euler_rate_matrix, level_from_tractor, mounting_matrix, rot_rpy
+
+
+def mounting_rpy(vehicle: VehicleConfig, calibration: Calibration | None) -> np.ndarray:
+    """The IMU case's roll, pitch, yaw relative to the tractor (rad). A mounting calibration
+    (paper Section III.B) measures roll and pitch only: its values replace the vehicle
+    file's roll and pitch; the yaw stays the vehicle file's."""
+    r, p, y = vehicle.imu_mounting_rpy_rad
+    if calibration is not None and calibration.mounting is not None:
+        r, p = calibration.mounting.roll_rad, calibration.mounting.pitch_rad
+    return np.array([r, p, y], dtype=float)
+
+
+def case_to_tractor(vec_case: np.ndarray, mounting_rpy_rad: np.ndarray) -> np.ndarray:
+    """Vectors (N, 3) in IMU case axes to tractor axes (``v_t = R(mounting) v_case``)."""
+    return np.asarray(vec_case, dtype=float) @ mounting_matrix(mounting_rpy_rad).T
+
+
+def tractor_roll_pitch_from_unit(euler_case_rad: np.ndarray, mounting_rpy_rad: np.ndarray
+                                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Tractor roll and pitch (rad) from the unit's own case attitude (N, 3) (roll, pitch,
+    yaw of the case vs the global frame): ``R_tractor = R_case M^T``. Roll and pitch depend
+    only on the bottom row of R, so the unit's (often unusable) yaw drops out."""
+    e = np.asarray(euler_case_rad, dtype=float)
+    r_case = rot_rpy(e[:, 0], e[:, 1], e[:, 2])
+    r_t = r_case @ mounting_matrix(mounting_rpy_rad).T
+    return np.arctan2(r_t[:, 2, 1], r_t[:, 2, 2]), -np.arcsin(np.clip(r_t[:, 2, 0], -1, 1))
+
+
+def backward_difference(t_s: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Causal derivative ``(x[k] - x[k-1]) / (t[k] - t[k-1])`` (0 at the first sample)."""
+    out = np.zeros_like(np.asarray(x, dtype=float))
+    if x.shape[0] > 1:
+        dt = np.diff(t_s)
+        dt = dt.reshape((-1,) + (1,) * (x.ndim - 1))
+        out[1:] = np.diff(x, axis=0) / dt
+    return out
+
+
+def lever_arm_acceleration(omega_radps: np.ndarray, omega_dot_radps2: np.ndarray,
+                           lever_arm_m: np.ndarray) -> np.ndarray:
+    """Eq. (10)'s rotational terms at the IMU lever arm r (m): tangential
+    ``Omega_dot r = omega_dot x r`` plus centripetal ``Omega Omega r = omega x (omega x r)``,
+    (N, 3) m/s^2 in tractor axes."""
+    r = np.asarray(lever_arm_m, dtype=float)
+    tangential = np.cross(omega_dot_radps2, r)
+    centripetal = np.cross(omega_radps, np.cross(omega_radps, r))
+    return tangential + centripetal
+
+
+def specific_force_at_origin(accel_tractor_mps2: np.ndarray, omega_radps: np.ndarray,
+                             omega_dot_radps2: np.ndarray, lever_arm_m: np.ndarray
+                             ) -> np.ndarray:
+    """Eq. (10)'s bracket: the IMU's specific force moved to the tractor origin (m/s^2,
+    tractor axes), ``a_raw - Omega_dot r - Omega Omega r``."""
+    return accel_tractor_mps2 - lever_arm_acceleration(omega_radps, omega_dot_radps2,
+                                                       lever_arm_m)
+
+
+def accel_level(f_origin_mps2: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray,
+                gravity_mps2: float) -> np.ndarray:
+    """Eq. (10) up to the final yaw rotation: ``Ry(pitch) Rx(roll) f - [0, 0, g]``, the
+    kinematic acceleration (m/s^2) of the tractor origin in the level heading frame; a back
+    end applies ``Rz(heading)`` for the global frame."""
+    a = np.einsum("nij,nj->ni", level_from_tractor(roll_rad, pitch_rad), f_origin_mps2)
+    a[:, 2] -= gravity_mps2
+    return a
+
+
+def euler_rates(omega_radps: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray
+                ) -> np.ndarray:
+    """Eq. (8): body rates (N, 3) (rad/s, tractor axes) to [droll, dpitch, dyaw]/dt (rad/s)
+    through eq. (9)'s matrix."""
+    return np.einsum("nij,nj->ni", euler_rate_matrix(roll_rad, pitch_rad), omega_radps)
+
+
+def yaw_rate(omega_radps: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray
+             ) -> np.ndarray:
+    """Eq. (8)-(9)'s omega_z: the heading rate dpsi/dt (rad/s), ``(sin(roll) w_y +
+    cos(roll) w_z) / cos(pitch)``."""
+    w = np.asarray(omega_radps, dtype=float)
+    return (np.sin(roll_rad) * w[:, 1] + np.cos(roll_rad) * w[:, 2]) / np.cos(pitch_rad)

@@ -1,0 +1,43 @@
+"""Tuning constants of the front end, one typed record (defaults suit a tractor with a
+100 Hz MEMS IMU, 5-10 Hz ISOBUS speeds and a 1-10 Hz cheap receiver)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+GRAVITY_MPS2 = 9.81  # the specific-force convention of the log format (+9.81 on z at rest)
+
+
+@dataclass(frozen=True)
+class PreprocessSettings:
+    """Attributes:
+        gravity_mps2: gravity magnitude removed in eq. (10), m/s^2.
+        gyro_tau_s: time constant of the light gyro smoothing before the numerical
+            differentiation of eq. (10)'s angular acceleration, s.
+        speed_tau_s: time constant of the forward-speed smoothing before it is
+            differentiated for the attitude filter's acceleration compensation, s.
+        attitude_omega_radps: crossover frequency of the complementary attitude filter
+            (accelerometer below, gyro above), rad/s.
+        attitude_zeta: its damping ratio.
+        attitude_prefilter_tau_s: low-pass of the accelerometer roll/pitch used only to
+            evaluate the Euler-rate matrix (9) inside the attitude filter, s.
+        radar_window: samples in the trailing running median of the radar-minus-wheel
+            difference (slip follows it; spikes do not).
+        radar_threshold_mps: a radar sample deviating more than this from that median is an
+            outlier, m/s ...
+        radar_threshold_rel: ... plus this fraction of the speed.
+        wheel_sign_deadband_mps: below this |wheel speed| (m/s) the radar keeps the last sign.
+        max_imu_gap_s: an IMU gap longer than this is counted in the report, s.
+    """
+
+    gravity_mps2: float = GRAVITY_MPS2
+    gyro_tau_s: float = 0.03
+    speed_tau_s: float = 0.3
+    attitude_omega_radps: float = 0.25
+    attitude_zeta: float = 0.8
+    attitude_prefilter_tau_s: float = 1.0
+    radar_window: int = 21
+    radar_threshold_mps: float = 0.4
+    radar_threshold_rel: float = 0.08
+    wheel_sign_deadband_mps: float = 0.05
+    max_imu_gap_s: float = 0.5
