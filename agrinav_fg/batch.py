@@ -1,0 +1,112 @@
+"""``FgBackend``: the smoother over a whole run, online (fixed-lag) or batch (full smoothing)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from agrinav.backend import StreamSetup
+from agrinav.errors import EstimationError
+from agrinav.stream import MeasurementStream
+from agrinav.trajectory import Estimate, Trajectory
+from agrinav_fg.config import FgConfig
+from agrinav_fg.online import FgStreaming, KeyframeState
+
+
+@dataclass(frozen=True)
+class FgRunReport:
+    """What a run did: keyframes, solver resets, skipped/flagged counts, batch iterations."""
+
+    keyframes: int
+    resets: int
+    counts: dict[str, int] = field(default_factory=dict)
+    batch_iterations: int = 0
+    batch_error_before: float = float("nan")
+    batch_error_after: float = float("nan")
+
+    def lines(self) -> list[str]:
+        out = [f"keyframes: {self.keyframes}", f"smoother resets: {self.resets}"]
+        if self.batch_iterations:
+            out.append(f"batch: {self.batch_iterations} iterations, error "
+                       f"{self.batch_error_before:.4g} -> {self.batch_error_after:.4g}")
+        out += [f"{k}: {v}" for k, v in sorted(self.counts.items())]
+        return out
+
+
+def smooth_full_graph(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+                      max_iterations: int) -> tuple[gtsam.Values, int, float, float]:
+    """Levenberg-Marquardt over a whole-run graph.
+
+    Returns: (optimized values, iterations, error before, error after)."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(int(max_iterations))
+    params.setRelativeErrorTol(1e-6)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+    e0 = graph.error(initial)
+    result = opt.optimize()
+    return result, int(opt.iterations()), float(e0), float(graph.error(result))
+
+
+class FgBackend:
+    """Batch interface of the smoother (``fg`` online fixed-lag, ``fg-batch`` smoothed).
+
+    Args:
+        batch: False: run the fixed-lag smoother over the run and return the at-time
+            estimate of every keyframe; True: then smooth the same factors over the whole run
+            (Levenberg-Marquardt started from the fixed-lag estimates).
+        lag_s: fixed-lag window, s (None: ``config.lag_s``).
+        config: tunables.
+    """
+
+    def __init__(self, batch: bool = False, lag_s: float | None = None,
+                 config: FgConfig | None = None) -> None:
+        self.batch = bool(batch)
+        self.lag_s = lag_s
+        self.config = config or FgConfig()
+        self.name = "fg-batch" if self.batch else "fg"
+        self.report: FgRunReport | None = None
+
+    def run(self, stream: MeasurementStream) -> Trajectory:
+        """Estimate the whole run; raises EstimationError when no estimate could start."""
+        eng = FgStreaming(StreamSetup.of(stream), lag_s=self.lag_s, config=self.config,
+                          record=self.batch)
+        push = eng.push  # a per-record loop: the online engine is what is being run
+        for rec in stream.records():
+            push(rec)
+        eng.finish()
+        if not eng.estimates:
+            raise EstimationError(
+                "fg: no estimate: the run needs GPS fixes and a heading at start-up "
+                "(magnetometer, GPS course above "
+                f"{self.config.course_min_speed_mps:g} m/s or "
+                f"{self.config.init_min_displacement_m:g} m of GPS displacement)")
+        if not self.batch:
+            self.report = FgRunReport(len(eng.estimates), eng.resets, dict(eng.counts))
+            return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, eng.estimates)
+        counts = dict(eng.counts)
+        try:
+            vals, iters, e0, e1 = smooth_full_graph(eng.graph_all, eng.values_all,
+                                                    self.config.batch_max_iterations)
+        except RuntimeError:
+            counts["batch smoothing failed: fixed-lag estimates returned"] = 1
+            self.report = FgRunReport(len(eng.estimates), eng.resets, counts)
+            return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, eng.estimates)
+        ests = [_smoothed_estimate(eng, kf, vals, at) for kf, at in
+                zip(eng.keyframes_all, eng.estimates, strict=True)]
+        self.report = FgRunReport(len(ests), eng.resets, counts, iters, e0, e1)
+        return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, ests)
+
+
+def _smoothed_estimate(eng: FgStreaming, kf: KeyframeState, vals: gtsam.Values,
+                       at_time: Estimate) -> Estimate:
+    """A keyframe's smoothed estimate; sigma is the fixed-lag one (an upper bound)."""
+    i = kf.index
+    pose = vals.atPose3(gtsam.symbol("x", i))
+    vel = np.asarray(vals.atVector(gtsam.symbol("v", i)), dtype=float)
+    st = KeyframeState(i, kf.t_s, pose, vel, kf.bias, kf.colored, kf.omega_radps,
+                       kf.sigma_en_m)
+    e = eng._estimate(st)
+    return Estimate(e.t_s, e.pos_enu_m, e.vel_enu_mps, e.heading_rad, e.sigma_en_m,
+                    at_time.dead_reckoning)

@@ -1,0 +1,139 @@
+"""Tunables of the GTSAM smoother back end, in one frozen record."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from agrinav.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class FgConfig:
+    """Every tunable of the factor-graph back end (units in the names).
+
+    Keyframes:
+        keyframe_rate_hz: keyframes between GPS epochs, Hz (GPS epochs are always keyframes).
+        keyframe_merge_s: a GPS fix this close (s) to the last keyframe attaches to it.
+        lag_s: fixed-lag window of the online smoother, s.
+
+    IMU (CombinedImuFactor; continuous-time densities):
+        accel_noise_mps2_rthz, gyro_noise_radps_rthz: white noise densities.
+        accel_bias_rw_mps3_rthz, gyro_bias_rw_radps2_rthz: bias random walks.
+        integration_sigma_m: preintegration position integration noise density.
+        init_accel_bias_sigma_mps2, init_gyro_bias_sigma_radps: bias priors at start.
+        imu_max_gap_s: an IMU silence longer than this (s) switches the interval to the
+            constant-velocity motion model.
+        attitude_sigma_rad: roll/pitch from the front end as an attitude factor, rad.
+
+    GPS position (colored-noise states per horizontal axis):
+        colored_noise: model the receiver's colored error as states (False: white only).
+        gps_sigma_m: white horizontal sigma, m (None: the receiver's white_noise_sigma_m).
+        gps_white_only_sigma_m: horizontal sigma when colored_noise is False, m (None: the
+            receiver's stationary colored sigma combined with its white sigma).
+        gps_up_sigma_m: vertical sigma, m (None: the receiver's altitude_sigma_m).
+        gps_huber_k: Huber threshold on the whitened GPS residual (sigmas).
+        gps_max_age_s: fixes repeated longer than this (s) are skipped (counted).
+        colored_eig_floor: relative eigenvalue floor for the colored-noise covariances
+            (their Qd is nearly rank one over a short step).
+
+    Velocity and heading:
+        gps_vel_sigma_mps: GPS East/North velocity sigma, m/s.
+        course_sigma_rad: GPS course heading sigma, rad (None: the receiver's).
+        course_min_speed_mps: course is used above this GPS speed, m/s.
+        wheel_sigma_mps, radar_sigma_mps: forward speed sigmas, m/s.
+        speed_huber_k: Huber threshold on speed residuals (sigmas).
+        nhc_lateral_sigma_mps, nhc_vertical_sigma_mps: non-holonomic constraint, m/s.
+        mag_sigma_rad: calibrated magnetometer heading sigma, rad.
+        mag_huber_k: Huber threshold on magnetometer residuals (sigmas).
+
+    Motion model without IMU (GPS-only runs, IMU gaps):
+        cv_accel_psd_m2ps3: white acceleration PSD of the constant-velocity model.
+        cv_yaw_psd_rad2ps: heading random-walk PSD.
+        cv_tilt_psd_rad2ps: roll/pitch random-walk PSD.
+        level_sigma_rad: roll/pitch prior around level when no IMU attitude exists, rad.
+
+    Start-up and recovery:
+        init_pos_sigma_m, init_vel_sigma_mps, init_heading_sigma_rad, init_tilt_sigma_rad:
+            priors on the first keyframe.
+        init_min_displacement_m: heading from GPS displacement needs this distance, m.
+        init_max_displacement_age_s: ...within this time, s.
+        dead_reckoning_after_s: no GPS fix used for this long (s) flags dead reckoning.
+
+    Solver:
+        relinearize_threshold: ISAM2 relinearization threshold (tangent-space units).
+        relinearize_skip: ISAM2 relinearizes every this many updates.
+        marginal_sigma: compute each keyframe's marginal covariance (sigma_en_m).
+        batch_max_iterations: Levenberg-Marquardt iterations of the batch pass.
+    """
+
+    keyframe_rate_hz: float = 2.0
+    keyframe_merge_s: float = 0.02
+    lag_s: float = 10.0
+
+    accel_noise_mps2_rthz: float = 0.03
+    gyro_noise_radps_rthz: float = 0.003
+    accel_bias_rw_mps3_rthz: float = 1e-3
+    gyro_bias_rw_radps2_rthz: float = 1e-4
+    integration_sigma_m: float = 1e-3
+    init_accel_bias_sigma_mps2: float = 0.2
+    init_gyro_bias_sigma_radps: float = 0.02
+    imu_max_gap_s: float = 0.25
+    attitude_sigma_rad: float = 0.02
+
+    colored_noise: bool = True
+    gps_sigma_m: float | None = None
+    gps_white_only_sigma_m: float | None = None
+    gps_up_sigma_m: float | None = None
+    gps_huber_k: float = 3.0
+    gps_max_age_s: float = 1.5
+    colored_eig_floor: float = 1e-7
+
+    gps_vel_sigma_mps: float = 0.3
+    course_sigma_rad: float | None = None
+    course_min_speed_mps: float = 1.0
+    wheel_sigma_mps: float = 0.25
+    radar_sigma_mps: float = 0.15
+    speed_huber_k: float = 1.5
+    nhc_lateral_sigma_mps: float = 0.1
+    nhc_vertical_sigma_mps: float = 0.1
+    mag_sigma_rad: float = math.radians(7.0)
+    mag_huber_k: float = 1.5
+
+    cv_accel_psd_m2ps3: float = 0.5
+    cv_yaw_psd_rad2ps: float = 0.05
+    cv_tilt_psd_rad2ps: float = 1e-3
+    level_sigma_rad: float = 0.1
+
+    init_pos_sigma_m: float = 10.0
+    init_vel_sigma_mps: float = 1.0
+    init_heading_sigma_rad: float = 0.3
+    init_tilt_sigma_rad: float = 0.05
+    init_min_displacement_m: float = 3.0
+    init_max_displacement_age_s: float = 10.0
+    dead_reckoning_after_s: float = 3.0
+
+    relinearize_threshold: float = 0.05
+    relinearize_skip: int = 1
+    marginal_sigma: bool = True
+    batch_max_iterations: int = 30
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or v is None:
+                continue
+            if not math.isfinite(float(v)) or float(v) < 0:
+                raise ConfigError(f"FgConfig: '{f.name}' must be a finite number >= 0, got {v!r}")
+        for name in ("keyframe_rate_hz", "lag_s", "imu_max_gap_s"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"FgConfig: '{name}' must be > 0, got {getattr(self, name)}")
+        if self.lag_s < 2.0 / self.keyframe_rate_hz:
+            raise ConfigError(f"FgConfig: lag_s={self.lag_s} s must span at least two keyframe "
+                              f"periods ({2.0 / self.keyframe_rate_hz:.3g} s)")
+        if self.relinearize_skip < 1 or self.batch_max_iterations < 1:
+            raise ConfigError("FgConfig: relinearize_skip and batch_max_iterations must be >= 1")
+
+    @property
+    def keyframe_period_s(self) -> float:
+        return 1.0 / self.keyframe_rate_hz

@@ -1,0 +1,294 @@
+"""Custom factors of the smoother: residuals and analytic Jacobians as pure numpy functions,
+wrapped as ``gtsam.CustomFactor``.
+
+State conventions (see ``agrinav_fg/__init__.py``): the pose ``X`` is the tractor frame's
+attitude (x forward, y left, z up) placed at the IMU point ``r_imu`` (the IMU's lever arm),
+so IMU preintegration needs no lever-arm correction; the velocity ``V`` is the IMU point's
+ENU velocity. A GTSAM Pose3 tangent is ``[dtheta (body), dt (body)]``: ``R' = R Exp(dtheta)``
+and ``p' = p + R dt`` to first order; every Jacobian below is with respect to that tangent.
+A point ``l`` (tractor frame, relative to the IMU) is at ``p + R l`` in ENU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gtsam
+import numpy as np
+
+from agrinav.frames import wrap_angle
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` with ``[v]x w = v x w``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+# --------------------------------------------------------------------- pure functions
+
+
+def gps_position_residual(rot: np.ndarray, pos_m: np.ndarray, colored: np.ndarray | None,
+                          lever_m: np.ndarray, c_e: np.ndarray, c_n: np.ndarray,
+                          meas_enu_m: np.ndarray, jac: bool = True):
+    """GPS antenna position: ``p + R l + [C_E d_E, C_N d_N, 0] - z`` (eq. 3 and eq. 2).
+
+    Args:
+        rot: (3, 3) tractor-to-ENU rotation.  pos_m: (3,) IMU point, ENU, m.
+        colored: (2n,) colored-noise states [d_E, d_N] (None: white-noise model).
+        lever_m: (3,) antenna relative to the IMU, tractor frame, m.
+        c_e, c_n: (n,) output rows C of the East and North error models, m per state unit.
+        meas_enu_m: (3,) measured antenna position, m.
+    Returns: residual (3,) m, and when ``jac`` the Jacobians (3, 6) pose and (3, 2n) colored.
+    """
+    pred = pos_m + rot @ lever_m
+    n = c_e.shape[0]
+    if colored is not None:
+        pred = pred + np.array([c_e @ colored[:n], c_n @ colored[n:], 0.0])
+    r = pred - meas_enu_m
+    if not jac:
+        return r, None, None
+    h_pose = np.hstack([-rot @ skew(lever_m), rot])
+    h_col = np.zeros((3, 2 * n))
+    h_col[0, :n] = c_e
+    h_col[1, n:] = c_n
+    return r, h_pose, h_col
+
+
+def body_velocity_residual(rot: np.ndarray, vel_a: np.ndarray, vel_b: np.ndarray, w_b: float,
+                           omega_term: np.ndarray, rows: Sequence[int], meas: np.ndarray,
+                           jac: bool = True):
+    """Tractor-origin velocity in tractor axes, selected rows (eq. 6-7 inverted; NHC).
+
+    ``u = R^T ((1 - w) v_a + w v_b) + omega_term`` where ``omega_term = omega x (-r_imu)``
+    moves the IMU-point velocity to the tractor origin (omega measured, tractor axes).
+
+    Args:
+        rot: (3, 3) tractor-to-ENU rotation.  vel_a, vel_b: (3,) ENU velocities, m/s.
+        w_b: interpolation weight of ``vel_b`` (1: at the pose's keyframe).
+        omega_term: (3,) m/s.  rows: which tractor axes are measured (0 fwd, 1 lat, 2 up).
+        meas: (len(rows),) measured body velocities, m/s.
+    Returns: residual, and Jacobians w.r.t. the pose (k, 6), vel_a (k, 3), vel_b (k, 3).
+    """
+    vbar = (1.0 - w_b) * vel_a + w_b * vel_b
+    u0 = rot.T @ vbar
+    u = u0 + omega_term
+    idx = list(rows)
+    r = u[idx] - meas
+    if not jac:
+        return r, None, None, None
+    h_pose = np.zeros((len(idx), 6))
+    h_pose[:, :3] = skew(u0)[idx]
+    rt = rot.T[idx]
+    return r, h_pose, (1.0 - w_b) * rt, w_b * rt
+
+
+def heading_of(rot: np.ndarray) -> float:
+    """Heading (yaw, rad CCW from East) of a tractor-to-ENU rotation."""
+    return float(np.arctan2(rot[1, 0], rot[0, 0]))
+
+
+def heading_residual(rot: np.ndarray, meas_rad: float, jac: bool = True):
+    """Heading factor: ``wrap(yaw(R) - psi_meas)`` (rad), Jacobian (1, 6) w.r.t. the pose."""
+    r = np.array([float(wrap_angle(heading_of(rot) - meas_rad))])
+    if not jac:
+        return r, None
+    # d(R e_x) = R (dtheta x e_x) = R [0, dth_z, -dth_y]
+    r00, r10 = rot[0, 0], rot[1, 0]
+    den = r00 * r00 + r10 * r10
+    d_r10 = np.array([0.0, -rot[1, 2], rot[1, 1]])
+    d_r00 = np.array([0.0, -rot[0, 2], rot[0, 1]])
+    h = np.zeros((1, 6))
+    h[0, :3] = (r00 * d_r10 - r10 * d_r00) / den
+    return r, h
+
+
+def gps_velocity_residual(rot: np.ndarray, vel_a: np.ndarray, vel_b: np.ndarray, w_b: float,
+                          omega_x_lever: np.ndarray, meas_en_mps: np.ndarray, jac: bool = True):
+    """GPS antenna East/North velocity (eq. 4-5): ``((1-w) v_a + w v_b + R (omega x l))[:2]``.
+
+    Args:
+        rot: (3, 3) rotation at the keyframe nearest the measurement.
+        vel_a, vel_b: (3,) bracketing keyframe velocities, m/s; ``w_b`` weight of ``vel_b``.
+        omega_x_lever: (3,) omega x (antenna - IMU), tractor axes, m/s.
+        meas_en_mps: (2,) measured East/North velocity, m/s.
+    Returns: residual (2,), Jacobians pose (2, 6), vel_a (2, 3), vel_b (2, 3).
+    """
+    lever_v = rot @ omega_x_lever
+    r = ((1.0 - w_b) * vel_a + w_b * vel_b + lever_v)[:2] - meas_en_mps
+    if not jac:
+        return r, None, None, None
+    h_pose = np.zeros((2, 6))
+    h_pose[:, :3] = (-rot @ skew(omega_x_lever))[:2]
+    eye = np.eye(3)[:2]
+    return r, h_pose, (1.0 - w_b) * eye, w_b * eye
+
+
+def colored_between_residual(c_i: np.ndarray, c_j: np.ndarray, phi: np.ndarray):
+    """Colored-noise transition (eq. 1 discretized exactly): ``c_j - Phi c_i``."""
+    return c_j - phi @ c_i, -phi, np.eye(phi.shape[0])
+
+
+def cv_motion_residual(rot_i: np.ndarray, p_i: np.ndarray, v_i: np.ndarray, rot_j: np.ndarray,
+                       p_j: np.ndarray, v_j: np.ndarray, dt_s: float, jac: bool = True):
+    """Constant-velocity motion model (no IMU): ``[p_j - p_i - v_i dt, v_j - v_i]``.
+
+    Returns: residual (6,), Jacobians pose_i (6, 6), vel_i (6, 3), pose_j (6, 6), vel_j (6, 3).
+    """
+    r = np.concatenate([p_j - p_i - v_i * dt_s, v_j - v_i])
+    if not jac:
+        return r, None, None, None, None
+    hxi = np.zeros((6, 6))
+    hxi[:3, 3:] = -rot_i
+    hxj = np.zeros((6, 6))
+    hxj[:3, 3:] = rot_j
+    hvi = np.vstack([-np.eye(3) * dt_s, -np.eye(3)])
+    hvj = np.vstack([np.zeros((3, 3)), np.eye(3)])
+    return r, hxi, hvi, hxj, hvj
+
+
+def cv_covariance(q_m2ps3: float, dt_s: float) -> np.ndarray:
+    """Covariance (6, 6) of ``cv_motion_residual`` for white acceleration of PSD ``q``."""
+    blk = q_m2ps3 * np.array([[dt_s ** 3 / 3.0, dt_s ** 2 / 2.0], [dt_s ** 2 / 2.0, dt_s]])
+    out = np.zeros((6, 6))
+    for a in range(3):
+        out[np.ix_([a, a + 3], [a, a + 3])] = blk
+    return out
+
+
+# ---------------------------------------------------------------- gtsam CustomFactors
+
+
+def _robust(base: gtsam.noiseModel.Base, huber_k: float | None) -> gtsam.noiseModel.Base:
+    if huber_k is None or huber_k <= 0:
+        return base
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
+
+
+def gps_position_factor(x_key: int, c_key: int | None, lever_m: np.ndarray, c_e: np.ndarray,
+                        c_n: np.ndarray, meas_enu_m: np.ndarray, sigmas_m: np.ndarray,
+                        huber_k: float | None) -> gtsam.CustomFactor:
+    """GPS position factor on (pose, colored states) or (pose) when ``c_key`` is None."""
+    lever = np.asarray(lever_m, dtype=float).copy()
+    z = np.asarray(meas_enu_m, dtype=float).copy()
+    noise = _robust(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas_m, dtype=float)),
+                    huber_k)
+
+    def err(this, values, H):  # noqa: N803 - gtsam's callback signature
+        pose = values.atPose3(x_key)
+        col = values.atVector(c_key) if c_key is not None else None
+        r, hp, hc = gps_position_residual(pose.rotation().matrix(), pose.translation(), col,
+                                          lever, c_e, c_n, z, H is not None)
+        if H is not None:
+            H[0] = hp
+            if c_key is not None:
+                H[1] = hc
+        return r
+
+    keys = [x_key] if c_key is None else [x_key, c_key]
+    return gtsam.CustomFactor(noise, keys, err)
+
+
+def body_velocity_factor(x_key: int, v_a_key: int | None, v_b_key: int, w_b: float,
+                         omega_term: np.ndarray, rows: Sequence[int], meas: np.ndarray,
+                         sigmas: np.ndarray, huber_k: float | None) -> gtsam.CustomFactor:
+    """Forward speed / non-holonomic factor on (pose, [v_a,] v_b); see body_velocity_residual.
+    With ``v_a_key`` None the velocity is ``v_b`` alone (weight 1)."""
+    om = np.asarray(omega_term, dtype=float).copy()
+    z = np.atleast_1d(np.asarray(meas, dtype=float)).copy()
+    rows_t = tuple(rows)
+    wb = 1.0 if v_a_key is None else float(w_b)
+    noise = _robust(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=float)), huber_k)
+
+    def err(this, values, H):  # noqa: N803
+        rot = values.atPose3(x_key).rotation().matrix()
+        vb = values.atVector(v_b_key)
+        va = values.atVector(v_a_key) if v_a_key is not None else vb
+        r, hp, ha, hb = body_velocity_residual(rot, va, vb, wb, om, rows_t, z, H is not None)
+        if H is not None:
+            H[0] = hp
+            if v_a_key is None:
+                H[1] = hb
+            else:
+                H[1] = ha
+                H[2] = hb
+        return r
+
+    keys = [x_key, v_b_key] if v_a_key is None else [x_key, v_a_key, v_b_key]
+    return gtsam.CustomFactor(noise, keys, err)
+
+
+def heading_factor(x_key: int, meas_rad: float, sigma_rad: float,
+                   huber_k: float | None) -> gtsam.CustomFactor:
+    """Heading factor (GPS course or magnetometer) on a pose."""
+    z = float(meas_rad)
+    noise = _robust(gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_rad)), huber_k)
+
+    def err(this, values, H):  # noqa: N803
+        r, h = heading_residual(values.atPose3(x_key).rotation().matrix(), z, H is not None)
+        if H is not None:
+            H[0] = h
+        return r
+
+    return gtsam.CustomFactor(noise, [x_key], err)
+
+
+def gps_velocity_factor(x_key: int, v_a_key: int, v_b_key: int, w_b: float,
+                        omega_x_lever: np.ndarray, meas_en_mps: np.ndarray, sigma_mps: float,
+                        huber_k: float | None) -> gtsam.CustomFactor:
+    """GPS East/North velocity factor on (pose, v_a, v_b) at weight ``w_b`` between them."""
+    om = np.asarray(omega_x_lever, dtype=float).copy()
+    z = np.asarray(meas_en_mps, dtype=float).copy()
+    wb = float(w_b)
+    noise = _robust(gtsam.noiseModel.Isotropic.Sigma(2, float(sigma_mps)), huber_k)
+    same = v_a_key == v_b_key
+
+    def err(this, values, H):  # noqa: N803
+        rot = values.atPose3(x_key).rotation().matrix()
+        va = values.atVector(v_a_key)
+        vb = va if same else values.atVector(v_b_key)
+        r, hp, ha, hb = gps_velocity_residual(rot, va, vb, wb, om, z, H is not None)
+        if H is not None:
+            H[0] = hp
+            if same:
+                H[1] = ha + hb
+            else:
+                H[1] = ha
+                H[2] = hb
+        return r
+
+    keys = [x_key, v_a_key] if same else [x_key, v_a_key, v_b_key]
+    return gtsam.CustomFactor(noise, keys, err)
+
+
+def colored_between_factor(c_i_key: int, c_j_key: int, phi: np.ndarray,
+                           noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """Colored-noise transition factor ``c_j - Phi c_i`` with noise ``N(0, Qd)``."""
+    phi_c = np.asarray(phi, dtype=float).copy()
+
+    def err(this, values, H):  # noqa: N803
+        r, hi, hj = colored_between_residual(values.atVector(c_i_key), values.atVector(c_j_key),
+                                             phi_c)
+        if H is not None:
+            H[0] = hi
+            H[1] = hj
+        return r
+
+    return gtsam.CustomFactor(noise, [c_i_key, c_j_key], err)
+
+
+def cv_motion_factor(x_i: int, v_i: int, x_j: int, v_j: int, dt_s: float,
+                     q_m2ps3: float) -> gtsam.CustomFactor:
+    """Constant-velocity (velocity random walk) factor between two keyframes."""
+    dt = float(dt_s)
+    noise = gtsam.noiseModel.Gaussian.Covariance(cv_covariance(q_m2ps3, max(dt, 1e-3)))
+
+    def err(this, values, H):  # noqa: N803
+        pi, pj = values.atPose3(x_i), values.atPose3(x_j)
+        r, hxi, hvi, hxj, hvj = cv_motion_residual(
+            pi.rotation().matrix(), pi.translation(), values.atVector(v_i),
+            pj.rotation().matrix(), pj.translation(), values.atVector(v_j), dt, H is not None)
+        if H is not None:
+            H[0], H[1], H[2], H[3] = hxi, hvi, hxj, hvj
+        return r
+
+    return gtsam.CustomFactor(noise, [x_i, v_i, x_j, v_j], err)

@@ -1,0 +1,701 @@
+"""Online fixed-lag smoother over keyframes: ``FgStreaming``.
+
+Keyframes are created at GPS epochs and on a fixed schedule between them (FgConfig
+``keyframe_rate_hz``). Each keyframe k has the keys
+
+- ``x_k`` Pose3: tractor axes at the IMU point (see ``agrinav_fg.factors``),
+- ``v_k`` ENU velocity of the IMU point, m/s,
+- ``b_k`` IMU biases (IMU runs only),
+- ``c_k`` the receiver's colored-noise states, East and North stacked (when enabled).
+
+Factors: CombinedImuFactor between keyframes (or a constant-velocity model when there is no
+IMU or it went silent), the colored-noise transition, a roll/pitch attitude factor, the
+non-holonomic constraint, interval-averaged wheel and radar speeds, GPS position with the
+antenna lever arm, GPS velocity and course at ``t - delay`` (interpolated between the
+bracketing keyframes), and the magnetometer heading. Robust (Huber) noise on GPS position,
+speeds and magnetometer.
+
+The smoother is GTSAM's ``IncrementalFixedLagSmoother``: every new key is given its
+keyframe's timestamp, so keys leave the window together with the factors that hold them.
+If GTSAM throws (an indeterminate system after a long outage, say) the engine starts a fresh
+smoother from the last good state with priors on everything and counts the reset; if even
+that fails it waits to re-initialize from the next GPS fixes. It never raises on data.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+from collections import deque
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from agrinav.backend import StreamSetup
+from agrinav.frames import rot_x, rot_y, wrap_angle
+from agrinav.stream import (
+    GpsPositionRecord,
+    GpsVelocityRecord,
+    HeadingRecord,
+    HitchRecord,
+    ImuRecord,
+    Measurement,
+    SpeedRecord,
+    SpeedSource,
+)
+from agrinav.trajectory import Estimate
+from agrinav_fg import factors as fac
+from agrinav_fg.colored import ColoredNoiseModel
+from agrinav_fg.config import FgConfig
+
+_EPS_T = 1e-9
+
+
+def _sym(ch: str, i: int) -> int:
+    return gtsam.symbol(ch, i)
+
+
+@dataclass
+class KeyframeState:
+    """A keyframe's latest estimate (at-time after its update, smoothed later)."""
+
+    index: int
+    t_s: float
+    pose: gtsam.Pose3
+    vel_enu_mps: np.ndarray
+    bias: gtsam.imuBias.ConstantBias | None
+    colored: np.ndarray | None
+    omega_radps: np.ndarray
+    sigma_en_m: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+
+
+@dataclass
+class _Open:
+    """A keyframe created but not yet handed to the smoother."""
+
+    index: int
+    t_s: float
+    factors: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    stamps: dict[int, float]
+    state: KeyframeState
+    gps_used: bool = False
+
+
+@dataclass
+class _Delayed:
+    """GPS velocity/course describing ``t_s`` (report time minus delay)."""
+
+    t_s: float
+    rec: GpsVelocityRecord
+
+
+def _imu_params(cfg: FgConfig) -> gtsam.PreintegrationCombinedParams:
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(9.80665)
+    p.setAccelerometerCovariance(np.eye(3) * cfg.accel_noise_mps2_rthz ** 2)
+    p.setGyroscopeCovariance(np.eye(3) * cfg.gyro_noise_radps_rthz ** 2)
+    p.setIntegrationCovariance(np.eye(3) * cfg.integration_sigma_m ** 2)
+    p.setBiasAccCovariance(np.eye(3) * cfg.accel_bias_rw_mps3_rthz ** 2)
+    p.setBiasOmegaCovariance(np.eye(3) * cfg.gyro_bias_rw_radps2_rthz ** 2)
+    return p
+
+
+def _isam_params(cfg: FgConfig) -> gtsam.ISAM2Params:
+    p = gtsam.ISAM2Params()
+    p.setRelinearizeThreshold(cfg.relinearize_threshold)
+    p.relinearizeSkip = cfg.relinearize_skip
+    p.findUnusedFactorSlots = True  # reuse slots of marginalized factors: flat memory
+    return p
+
+
+class FgStreaming:
+    """The online fixed-lag smoother (streaming back end ``fg``).
+
+    Args:
+        setup: time origin, CRS, vehicle geometry and receiver model.
+        lag_s: smoother window, s (None: ``config.lag_s``, default 10 s).
+        config: tunables (None: defaults).
+        record: keep every factor and keyframe estimate for a later full smoothing pass
+            (used by :class:`agrinav_fg.FgBackend` in batch mode).
+    """
+
+    name = "fg"
+
+    def __init__(self, setup: StreamSetup, lag_s: float | None = None,
+                 config: FgConfig | None = None, record: bool = False) -> None:
+        from dataclasses import replace
+
+        cfg = config or FgConfig()
+        if lag_s is not None:
+            cfg = replace(cfg, lag_s=float(lag_s))
+        self.cfg = cfg
+        self.setup = setup
+        veh = setup.vehicle
+        self._r_imu = np.asarray(veh.imu_lever_arm_m, dtype=float)
+        self._r_ant = np.asarray(veh.gps_antenna_m, dtype=float)
+        self._l_ant = self._r_ant - self._r_imu  # antenna relative to the IMU point
+        rec = setup.receiver
+        self._colored = ColoredNoiseModel(rec, cfg.colored_eig_floor) if cfg.colored_noise \
+            else None
+        if cfg.colored_noise:
+            sig_h = cfg.gps_sigma_m if cfg.gps_sigma_m is not None else rec.white_noise_sigma_m
+        else:
+            sig_h = cfg.gps_white_only_sigma_m if cfg.gps_white_only_sigma_m is not None \
+                else float(np.hypot(rec.x.stationary_sigma_m(), rec.white_noise_sigma_m))
+        self._gps_sigma_h = max(float(sig_h), 0.05)
+        self._gps_sigma_u = float(cfg.gps_up_sigma_m if cfg.gps_up_sigma_m is not None
+                                  else max(rec.altitude_sigma_m, 0.5))
+        self._course_sigma = float(cfg.course_sigma_rad if cfg.course_sigma_rad is not None
+                                   else math.radians(max(rec.course_sigma_deg, 0.2)))
+        self._imu_p = _imu_params(cfg)
+        self._record = record
+        self.counts: dict[str, int] = {}
+        self.resets = 0
+        self.estimates: list[Estimate] = []
+        self.graph_all = gtsam.NonlinearFactorGraph() if record else None
+        self.values_all = gtsam.Values() if record else None
+        self.keyframes_all: list[KeyframeState] = []
+        self._next_index = 0
+        self._imu_seen = False
+        self._imu_last: ImuRecord | None = None
+        self._imu_cursor = -math.inf
+        self._imu_gap = False
+        self._last_t = -math.inf
+        self._last_gps_used_t = -math.inf
+        self._mag: tuple[float, float] | None = None
+        self._reset_state()
+
+    # ------------------------------------------------------------------ state
+
+    def _reset_state(self) -> None:
+        """Forget the graph: wait for initialization from the next data."""
+        self._smoother: gtsam.IncrementalFixedLagSmoother | None = None
+        self._initialized = False
+        self._open: _Open | None = None
+        self._last: KeyframeState | None = None
+        self._window: deque[tuple[float, KeyframeState]] = deque()
+        self._late = gtsam.NonlinearFactorGraph()
+        self._delayed: list[_Delayed] = []
+        self._pim: gtsam.PreintegratedCombinedMeasurements | None = None
+        self._speed_acc: dict[SpeedSource, list[tuple[float, float]]] = {}
+        self._next_kf_t = math.inf
+        self._fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
+        self._pre_vel: GpsVelocityRecord | None = None
+        self._pre_speed: tuple[float, float] | None = None
+
+    def _count(self, what: str, n: int = 1) -> None:
+        self.counts[what] = self.counts.get(what, 0) + n
+
+    @property
+    def imu_mode(self) -> bool:
+        return self._imu_seen
+
+    def latest(self) -> Estimate | None:
+        """The newest keyframe estimate so far."""
+        return self.estimates[-1] if self.estimates else None
+
+    # ------------------------------------------------------------------ push
+
+    def push(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (time order); return the estimate of the keyframe that
+        this measurement completed, if any (the newest one when several completed)."""
+        n_before = len(self.estimates)
+        t = float(measurement.t_s)
+        if not math.isfinite(t):
+            self._count("non-finite time skipped")
+            return None
+        if t < self._last_t - _EPS_T:
+            self._count("time going backwards skipped")
+            return None
+        self._last_t = max(self._last_t, t)
+        if not self._finite(measurement):
+            self._count(f"{type(measurement).__name__}: non-finite values skipped")
+            return None
+        if self._initialized:
+            self._advance_to(t)
+        if isinstance(measurement, ImuRecord):
+            self._on_imu(measurement)
+        elif isinstance(measurement, GpsPositionRecord):
+            self._on_gps(measurement)
+        elif isinstance(measurement, GpsVelocityRecord):
+            self._on_gps_velocity(measurement)
+        elif isinstance(measurement, SpeedRecord):
+            self._on_speed(measurement)
+        elif isinstance(measurement, HeadingRecord):
+            self._on_heading(measurement)
+        elif isinstance(measurement, HitchRecord):
+            pass  # the implement track is computed from the trajectory (agrinav.implement)
+        else:
+            self._count(f"unknown record type {type(measurement).__name__} skipped")
+        return self.estimates[-1] if len(self.estimates) > n_before else None
+
+    def finish(self) -> Estimate | None:
+        """Hand the open keyframe (if any) to the smoother; call at the end of a stream."""
+        n_before = len(self.estimates)
+        if self._open is not None:
+            self._flush()
+        return self.estimates[-1] if len(self.estimates) > n_before else None
+
+    @staticmethod
+    def _finite(m: Measurement) -> bool:
+        if isinstance(m, ImuRecord):
+            return bool(np.all(np.isfinite(m.accel_tractor_mps2))
+                        and np.all(np.isfinite(m.gyro_tractor_radps))
+                        and math.isfinite(m.roll_rad) and math.isfinite(m.pitch_rad))
+        if isinstance(m, GpsPositionRecord):
+            return bool(np.all(np.isfinite(m.pos_enu_m)))
+        if isinstance(m, GpsVelocityRecord):
+            return bool(np.all(np.isfinite(m.vel_en_mps)) and math.isfinite(m.course_rad)
+                        and math.isfinite(m.speed_mps) and math.isfinite(m.delay_s))
+        if isinstance(m, SpeedRecord):
+            return math.isfinite(m.speed_mps)
+        if isinstance(m, HeadingRecord):
+            return math.isfinite(m.heading_rad) or not m.valid
+        return True
+
+    def _advance_to(self, t: float) -> None:
+        """Flush the open keyframe once time has moved past it and create the scheduled
+        keyframes up to ``t``."""
+        while self._initialized:
+            if self._open is not None and t > self._open.t_s + self.cfg.keyframe_merge_s:
+                self._flush()
+                continue
+            if self._open is None and t >= self._next_kf_t - _EPS_T:
+                self._create_keyframe(self._next_kf_t)
+                continue
+            break
+
+    # ------------------------------------------------------------------ records
+
+    def _on_imu(self, m: ImuRecord) -> None:
+        if not self._initialized:
+            self._imu_seen = True
+            self._imu_last = m
+            self._imu_cursor = m.t_s
+            return
+        if not self._imu_seen:
+            self._count("IMU records after start-up without IMU ignored")
+            return
+        self._integrate_to(m.t_s)
+        self._imu_last = m
+        self._imu_cursor = max(self._imu_cursor, m.t_s)
+
+    def _integrate_to(self, t: float) -> None:
+        """Integrate the held IMU sample from the cursor to ``t`` (zero-order hold)."""
+        m = self._imu_last
+        if m is None or self._pim is None:
+            return
+        dt = t - self._imu_cursor
+        if dt <= 0.0:
+            return
+        if t - m.t_s <= self.cfg.imu_max_gap_s:
+            self._pim.integrateMeasurement(m.accel_tractor_mps2, m.gyro_tractor_radps, dt)
+        else:
+            self._imu_gap = True
+        self._imu_cursor = t
+
+    def _gps_ok(self, m: GpsPositionRecord) -> bool:
+        if m.fix_quality == 0:
+            self._count("GPS fixes without a fix (quality 0) skipped")
+            return False
+        if m.fix_quality == 6:
+            self._count("GPS fixes in receiver dead reckoning (quality 6) skipped")
+            return False
+        if m.age_s > self.cfg.gps_max_age_s:
+            self._count(f"GPS fixes older than {self.cfg.gps_max_age_s:g} s skipped")
+            return False
+        return True
+
+    def _on_gps(self, m: GpsPositionRecord) -> None:
+        if not self._gps_ok(m):
+            return
+        if not self._initialized:
+            self._fixes.append((m.t_s, np.asarray(m.pos_enu_m, dtype=float)))
+            self._try_initialize(m)
+            return
+        op = self._open
+        if op is None or abs(m.t_s - op.t_s) > self.cfg.keyframe_merge_s:
+            if op is not None:
+                self._flush()
+            self._create_keyframe(m.t_s)
+            op = self._open
+        assert op is not None
+        sig_h = float(np.hypot(self._gps_sigma_h, 2.0 * m.age_s))  # stale: inflate
+        c_key = _sym("c", op.index) if self._colored is not None else None
+        col = self._colored
+        op.factors.add(fac.gps_position_factor(
+            _sym("x", op.index), c_key, self._l_ant,
+            col.c_e if col else np.zeros(1), col.c_n if col else np.zeros(1),
+            m.pos_enu_m, np.array([sig_h, sig_h, self._gps_sigma_u]), self.cfg.gps_huber_k))
+        op.gps_used = True
+        self._last_gps_used_t = m.t_s
+
+    def _on_gps_velocity(self, m: GpsVelocityRecord) -> None:
+        if not self._initialized:
+            self._pre_vel = m
+            return
+        d = _Delayed(m.t_s - max(m.delay_s, 0.0), m)
+        op, last = self._open, self._last
+        newest_t = op.t_s if op is not None else last.t_s
+        if d.t_s > newest_t + _EPS_T:
+            self._delayed.append(d)
+        elif op is not None and last is not None and d.t_s > last.t_s:
+            self._delayed_factor(d, into=op.factors, pending=(last, op.state))
+        elif last is None:
+            self._count("GPS velocity older than the smoother window skipped")
+        else:
+            self._delayed_factor(d, into=op.factors if op is not None else self._late)
+
+    def _on_speed(self, m: SpeedRecord) -> None:
+        if not m.valid:
+            self._count(f"{m.source.value} speeds flagged as outliers skipped")
+            return
+        if not self._initialized:
+            self._pre_speed = (m.t_s, m.speed_mps)
+            return
+        self._speed_acc.setdefault(m.source, []).append((m.t_s, m.speed_mps))
+
+    def _on_heading(self, m: HeadingRecord) -> None:
+        if not m.valid:
+            self._count("magnetometer headings flagged invalid skipped")
+            return
+        self._mag = (m.t_s, m.heading_rad)
+
+    # ------------------------------------------------------------------ start-up
+
+    def _initial_heading(self, m: GpsPositionRecord) -> float | None:
+        """Heading at start-up from the magnetometer, the GPS course or GPS displacement."""
+        t = m.t_s
+        if self._mag is not None and t - self._mag[0] <= 1.0:
+            return self._mag[1]
+        reverse = self._pre_speed is not None and self._pre_speed[1] < 0.0
+        v = self._pre_vel
+        if v is not None and t - v.t_s <= 2.0 and v.speed_mps >= self.cfg.course_min_speed_mps:
+            return float(wrap_angle(v.course_rad + (math.pi if reverse else 0.0)))
+        p = np.asarray(m.pos_enu_m, dtype=float)
+        for tf, pf in self._fixes:
+            if t - tf > self.cfg.init_max_displacement_age_s:
+                continue
+            d = p[:2] - pf[:2]
+            if float(np.hypot(*d)) >= self.cfg.init_min_displacement_m:
+                return float(wrap_angle(math.atan2(d[1], d[0]) + (math.pi if reverse else 0.0)))
+            break
+        return None
+
+    def _try_initialize(self, m: GpsPositionRecord) -> None:
+        psi = self._initial_heading(m)
+        if psi is None:
+            self._count("GPS fixes before the heading was known (start-up) skipped")
+            return
+        imu = self._imu_last
+        roll, pitch = (imu.roll_rad, imu.pitch_rad) if imu is not None else (0.0, 0.0)
+        rot = gtsam.Rot3.Ypr(psi, pitch, roll)
+        pos = np.asarray(m.pos_enu_m, dtype=float) - rot.matrix() @ self._l_ant
+        vel = np.zeros(3)
+        v = self._pre_vel
+        if v is not None and m.t_s - v.t_s <= 2.0:
+            vel[:2] = v.vel_en_mps
+        elif self._pre_speed is not None and m.t_s - self._pre_speed[0] <= 1.0:
+            vel[:2] = self._pre_speed[1] * np.array([math.cos(psi), math.sin(psi)])
+        self._start_chain(m.t_s, gtsam.Pose3(rot, pos), vel, None, None, psi_sigma=None)
+        self._on_gps(m)
+
+    def _start_chain(self, t: float, pose: gtsam.Pose3, vel: np.ndarray,
+                     bias: gtsam.imuBias.ConstantBias | None, colored: np.ndarray | None,
+                     psi_sigma: float | None) -> None:
+        """First keyframe of a (new) smoother with priors on every key."""
+        cfg = self.cfg
+        self._smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, _isam_params(cfg))
+        self._initialized = True
+        self._window.clear()
+        self._delayed.clear()
+        self._late = gtsam.NonlinearFactorGraph()
+        self._speed_acc.clear()
+        i = self._next_index
+        self._next_index += 1
+        f = gtsam.NonlinearFactorGraph()
+        vals = gtsam.Values()
+        stamps: dict[int, float] = {}
+        xs, vs = _sym("x", i), _sym("v", i)
+        hs = cfg.init_heading_sigma_rad if psi_sigma is None else psi_sigma
+        ts = cfg.init_tilt_sigma_rad if self._imu_seen else cfg.level_sigma_rad
+        f.add(gtsam.PriorFactorPose3(xs, pose, gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([ts, ts, hs] + [cfg.init_pos_sigma_m] * 3))))
+        f.add(gtsam.PriorFactorVector(vs, vel, gtsam.noiseModel.Isotropic.Sigma(
+            3, cfg.init_vel_sigma_mps)))
+        vals.insert(xs, pose)
+        vals.insert(vs, vel)
+        stamps[xs] = stamps[vs] = t
+        if self._imu_seen:
+            bias = bias if bias is not None else gtsam.imuBias.ConstantBias()
+            bk = _sym("b", i)
+            f.add(gtsam.PriorFactorConstantBias(bk, bias, gtsam.noiseModel.Diagonal.Sigmas(
+                np.array([cfg.init_accel_bias_sigma_mps2] * 3
+                         + [cfg.init_gyro_bias_sigma_radps] * 3))))
+            vals.insert(bk, bias)
+            stamps[bk] = t
+        if self._colored is not None:
+            colored = colored if colored is not None else np.zeros(self._colored.dim)
+            ck = _sym("c", i)
+            f.add(gtsam.PriorFactorVector(ck, colored, gtsam.noiseModel.Gaussian.Covariance(
+                self._colored.stationary_covariance())))
+            vals.insert(ck, colored)
+            stamps[ck] = t
+        omega = np.asarray(self._imu_last.gyro_tractor_radps, dtype=float) \
+            if self._imu_last is not None else np.zeros(3)
+        st = KeyframeState(i, t, pose, vel, bias, colored, omega)
+        self._add_unary(f, st)
+        self._open = _Open(i, t, f, vals, stamps, st)
+        self._begin_interval(st)
+
+    def _begin_interval(self, st: KeyframeState) -> None:
+        self._next_kf_t = st.t_s + self.cfg.keyframe_period_s
+        self._imu_gap = False
+        self._imu_cursor = st.t_s
+        if self._imu_seen:
+            b = st.bias if st.bias is not None else gtsam.imuBias.ConstantBias()
+            if self._pim is None:
+                self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_p, b)
+            else:
+                self._pim.resetIntegrationAndSetBias(b)
+
+    # ------------------------------------------------------------------ keyframes
+
+    def _add_unary(self, f: gtsam.NonlinearFactorGraph, st: KeyframeState) -> None:
+        """Attitude, non-holonomic and magnetometer factors on a new keyframe."""
+        cfg = self.cfg
+        xs, vs = _sym("x", st.index), _sym("v", st.index)
+        imu = self._imu_last
+        if self._imu_seen and imu is not None and st.t_s - imu.t_s <= cfg.imu_max_gap_s:
+            # the tractor's up axis seen in tractor axes: (Rx(roll)^T Ry(pitch)^T) e_z
+            b_up = (rot_x(imu.roll_rad).T @ rot_y(imu.pitch_rad).T)[:, 2]
+            f.add(gtsam.AttitudeFactorPose3(xs, gtsam.Unit3(np.array([0.0, 0.0, 1.0])),
+                                            gtsam.noiseModel.Isotropic.Sigma(
+                                                2, cfg.attitude_sigma_rad),
+                                            gtsam.Unit3(b_up)))
+        elif not self._imu_seen:
+            f.add(gtsam.AttitudeFactorPose3(xs, gtsam.Unit3(np.array([0.0, 0.0, 1.0])),
+                                            gtsam.noiseModel.Isotropic.Sigma(
+                                                2, cfg.level_sigma_rad),
+                                            gtsam.Unit3(np.array([0.0, 0.0, 1.0]))))
+        om_term = np.cross(st.omega_radps, -self._r_imu)
+        f.add(fac.body_velocity_factor(
+            xs, None, vs, 1.0, om_term, (1, 2), np.zeros(2),
+            np.array([cfg.nhc_lateral_sigma_mps, cfg.nhc_vertical_sigma_mps]), None))
+        if self._mag is not None and abs(self._mag[0] - st.t_s) <= 0.5 * cfg.keyframe_period_s:
+            f.add(fac.heading_factor(xs, self._mag[1], cfg.mag_sigma_rad, cfg.mag_huber_k))
+            self._mag = None
+
+    def _create_keyframe(self, t: float) -> None:
+        """A new keyframe at ``t`` linked to the last one; it stays open until flushed."""
+        prev = self._last
+        assert prev is not None and self._open is None
+        cfg = self.cfg
+        i, j = prev.index, self._next_index
+        self._next_index += 1
+        dt = t - prev.t_s
+        f = gtsam.NonlinearFactorGraph()
+        vals = gtsam.Values()
+        xi, vi, xj, vj = _sym("x", i), _sym("v", i), _sym("x", j), _sym("v", j)
+        self._integrate_to(t)
+        imu_ok = (self._imu_seen and self._pim is not None and not self._imu_gap
+                  and self._pim.deltaTij() > 0.5 * dt)
+        bias = prev.bias
+        if imu_ok:
+            bi, bj = _sym("b", i), _sym("b", j)
+            f.add(gtsam.CombinedImuFactor(xi, vi, xj, vj, bi, bj, self._pim))
+            nav = self._pim.predict(gtsam.NavState(prev.pose, prev.vel_enu_mps), bias)
+            pose, vel = nav.pose(), np.asarray(nav.velocity(), dtype=float)
+        else:
+            f.add(fac.cv_motion_factor(xi, vi, xj, vj, dt, cfg.cv_accel_psd_m2ps3))
+            sd = math.sqrt(max(dt, 1e-3))
+            f.add(gtsam.BetweenFactorPose3(xi, xj, gtsam.Pose3(), gtsam.noiseModel.Diagonal
+                                           .Sigmas(np.array(
+                                               [math.sqrt(cfg.cv_tilt_psd_rad2ps) * sd] * 2
+                                               + [math.sqrt(cfg.cv_yaw_psd_rad2ps) * sd]
+                                               + [1e3] * 3))))
+            pose = gtsam.Pose3(prev.pose.rotation(), prev.pose.translation()
+                               + prev.vel_enu_mps * dt)
+            vel = prev.vel_enu_mps.copy()
+            if self._imu_seen:
+                self._count("keyframe intervals without IMU (constant-velocity model)")
+                bi, bj = _sym("b", i), _sym("b", j)
+                f.add(gtsam.BetweenFactorConstantBias(
+                    bi, bj, gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(
+                        np.array([cfg.accel_bias_rw_mps3_rthz * sd] * 3
+                                 + [cfg.gyro_bias_rw_radps2_rthz * sd] * 3))))
+        vals.insert(xj, pose)
+        vals.insert(vj, vel)
+        stamps = {xj: t, vj: t}
+        if self._imu_seen:
+            vals.insert(_sym("b", j), bias)
+            stamps[_sym("b", j)] = t
+        colored = None
+        if self._colored is not None:
+            phi, noise = self._colored.transition(dt)
+            ci, cj = _sym("c", i), _sym("c", j)
+            f.add(fac.colored_between_factor(ci, cj, phi, noise))
+            colored = phi @ prev.colored
+            vals.insert(cj, colored)
+            stamps[cj] = t
+        imu = self._imu_last
+        omega = np.asarray(imu.gyro_tractor_radps, dtype=float) if (
+            imu is not None and t - imu.t_s <= cfg.imu_max_gap_s) else np.zeros(3)
+        st = KeyframeState(j, t, pose, vel, bias, colored, omega)
+        self._add_unary(f, st)
+        self._speed_factors(f, prev, st)
+        self._open = _Open(j, t, f, vals, stamps, st)
+        still = []
+        for d in self._delayed:
+            if d.t_s <= t + _EPS_T:
+                self._delayed_factor(d, into=f, pending=(prev, st))
+            else:
+                still.append(d)
+        self._delayed = still
+        self._begin_interval(st)
+
+    def _speed_factors(self, f: gtsam.NonlinearFactorGraph, prev: KeyframeState,
+                       st: KeyframeState) -> None:
+        """One forward-speed factor per sensor for the interval (prev, st]: the mean speed
+        against the velocity interpolated at the samples' mean time."""
+        dt = st.t_s - prev.t_s
+        om_term = np.cross(st.omega_radps, -self._r_imu)
+        for src, samples in self._speed_acc.items():
+            if not samples or dt <= 0:
+                continue
+            arr = np.asarray(samples)
+            w = float(np.clip(np.mean((arr[:, 0] - prev.t_s) / dt), 0.0, 1.0))
+            sig = self.cfg.wheel_sigma_mps if src is SpeedSource.WHEEL else \
+                self.cfg.radar_sigma_mps
+            f.add(fac.body_velocity_factor(
+                _sym("x", st.index), _sym("v", prev.index), _sym("v", st.index), w, om_term,
+                (0,), np.array([float(arr[:, 1].mean())]), np.array([sig]),
+                self.cfg.speed_huber_k))
+        self._speed_acc = {}
+
+    def _delayed_factor(self, d: _Delayed, into: gtsam.NonlinearFactorGraph,
+                        pending: tuple[KeyframeState, KeyframeState] | None = None) -> None:
+        """GPS velocity and course at ``d.t_s`` between the bracketing keyframes."""
+        if pending is not None:
+            a, b = pending
+        else:
+            win = self._window
+            times = [w[0] for w in win]
+            k = bisect_left(times, d.t_s)
+            if k == 0 or not win:
+                self._count("GPS velocity older than the smoother window skipped")
+                return
+            if k >= len(win):
+                a = b = win[-1][1]
+            else:
+                a, b = win[k - 1][1], win[k][1]
+            oldest_safe = self._last.t_s - self.cfg.lag_s + 2.0 * self.cfg.keyframe_period_s
+            if a.t_s < oldest_safe:
+                self._count("GPS velocity older than the smoother window skipped")
+                return
+        span = b.t_s - a.t_s
+        w = float(np.clip((d.t_s - a.t_s) / span, 0.0, 1.0)) if span > 0 else 1.0
+        near = b if w >= 0.5 else a
+        omega = (1.0 - w) * a.omega_radps + w * b.omega_radps
+        m = d.rec
+        xk = _sym("x", near.index)
+        va, vb = _sym("v", a.index), _sym("v", b.index)
+        into.add(fac.gps_velocity_factor(xk, va, vb, w, np.cross(omega, self._l_ant),
+                                         m.vel_en_mps, self.cfg.gps_vel_sigma_mps,
+                                         self.cfg.gps_huber_k))
+        if m.speed_mps >= self.cfg.course_min_speed_mps:
+            # course = heading + atan2(lateral, forward speed of the antenna)
+            fwd = float(a.pose.rotation().matrix()[:, 0] @ a.vel_enu_mps)
+            v_signed = m.speed_mps if fwd >= 0.0 else -m.speed_mps
+            psi = m.course_rad - math.atan2(omega[2] * self._r_ant[0], v_signed)
+            if v_signed < 0.0:
+                psi += math.pi
+            into.add(fac.heading_factor(xk, float(wrap_angle(psi)), self._course_sigma,
+                                        self.cfg.gps_huber_k))
+
+    # ------------------------------------------------------------------ solve
+
+    def _flush(self) -> None:
+        """Hand the open keyframe to the smoother and emit its at-time estimate."""
+        op = self._open
+        assert op is not None and self._smoother is not None
+        self._open = None
+        f = op.factors
+        if self._late.size():
+            f.push_back(self._late)
+            self._late = gtsam.NonlinearFactorGraph()
+        try:
+            self._smoother.update(f, op.values, op.stamps)
+            est = self._smoother.calculateEstimate()
+            st = self._read_state(est, op.state)
+        except (RuntimeError, ValueError) as exc:
+            self._recover(op, exc)
+            return
+        self._commit(st, f)
+
+    def _read_state(self, est: gtsam.Values, prior: KeyframeState) -> KeyframeState:
+        i = prior.index
+        pose = est.atPose3(_sym("x", i))
+        vel = np.asarray(est.atVector(_sym("v", i)), dtype=float)
+        bias = est.atConstantBias(_sym("b", i)) if self._imu_seen else None
+        col = np.asarray(est.atVector(_sym("c", i)), dtype=float) \
+            if self._colored is not None else None
+        if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
+            raise ValueError("non-finite estimate")
+        sig = np.full(2, np.nan)
+        if self.cfg.marginal_sigma:
+            cov = self._smoother.marginalCovariance(_sym("x", i))
+            r = pose.rotation().matrix()
+            c_enu = r @ cov[3:, 3:] @ r.T
+            sig = np.sqrt(np.maximum(np.diag(c_enu)[:2], 0.0))
+        return KeyframeState(i, prior.t_s, pose, vel, bias, col, prior.omega_radps, sig)
+
+    def _commit(self, st: KeyframeState, factors: gtsam.NonlinearFactorGraph) -> None:
+        if self._record:
+            # the whole-run graph, initialized with the at-time estimates
+            self.graph_all.push_back(factors)
+            i = st.index
+            self.values_all.insert(_sym("x", i), st.pose)
+            self.values_all.insert(_sym("v", i), st.vel_enu_mps)
+            if st.bias is not None:
+                self.values_all.insert(_sym("b", i), st.bias)
+            if st.colored is not None:
+                self.values_all.insert(_sym("c", i), st.colored)
+            self.keyframes_all.append(st)
+        self._last = st
+        self._window.append((st.t_s, st))
+        while self._window and self._window[0][0] < st.t_s - self.cfg.lag_s:
+            self._window.popleft()
+        self.estimates.append(self._estimate(st))
+
+    def _estimate(self, st: KeyframeState) -> Estimate:
+        r = st.pose.rotation().matrix()
+        origin = st.pose.translation() - r @ self._r_imu
+        vel = st.vel_enu_mps + r @ np.cross(st.omega_radps, -self._r_imu)
+        dr = st.t_s - self._last_gps_used_t > self.cfg.dead_reckoning_after_s
+        return Estimate(st.t_s, np.asarray(origin, dtype=float), np.asarray(vel, dtype=float),
+                        fac.heading_of(r), st.sigma_en_m, bool(dr))
+
+    def _recover(self, op: _Open, exc: Exception) -> None:
+        """The solver threw: restart from the open keyframe's prediction with priors."""
+        self.resets += 1
+        self._count("smoother resets")
+        base = op.state
+        if self._last is None or not np.all(np.isfinite(base.pose.translation())):
+            self._reset_state()
+            return
+        try:
+            self._start_chain(base.t_s, base.pose, base.vel_enu_mps, base.bias, base.colored,
+                              psi_sigma=self.cfg.init_heading_sigma_rad)
+            self._flush_reset()
+        except (RuntimeError, ValueError):
+            self._reset_state()
+
+    def _flush_reset(self) -> None:
+        op = self._open
+        assert op is not None and self._smoother is not None
+        self._open = None
+        self._smoother.update(op.factors, op.values, op.stamps)
+        st = self._read_state(self._smoother.calculateEstimate(), op.state)
+        self._commit(st, op.factors)
