@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agrinav.config import Calibration, MagCalibration
 from agrinav.errors import AgrinavError, InputError
 from agrinav.frames import geodetic_to_enu
 from agrinav.runformat import Run, read_run
@@ -334,44 +335,64 @@ def compare_stream(stream: MeasurementStream, reference: Reference | None,
 # --------------------------------------------------------------------- whole runs
 
 
-def _calibration_for(run: Run, calibration: object | None) -> tuple[object | None, list[str]]:
-    """The magnetometer calibration to use: the given one, else one fitted on the run itself
-    (the paper's procedure is an arbitrary drive), else none (magnetometer left out)."""
+def _self_calibrated_magnetometer(run: Run, stream: MeasurementStream,
+                                  calibration: Calibration | None) -> MagCalibration:
+    """Fit the magnetometer on the run itself (paper Section III.A: an arbitrary drive),
+    using the roll/pitch and GPS course of a stream built without it."""
+    from agrinav.calibration.magnetometer import calibrate_magnetometer
+    from agrinav.preprocess.imu import case_to_tractor, mounting_rpy
+
+    imu = run["/imu"]
+    mag = np.asarray(imu["mag"], dtype=float)
+    ok = np.all(np.isfinite(mag), axis=1)
+    if stream.imu is None or stream.gps_vel is None or not np.any(ok):
+        raise InputError(f"{run.path}: magnetometer self-calibration needs IMU attitude and "
+                         "GPS course")
+    t = (imu.t_ns[ok] - np.int64(stream.t0_ns)).astype(np.float64) * 1e-9
+    mag_t = case_to_tractor(mag[ok], mounting_rpy(run.vehicle, calibration))
+    roll = np.interp(t, stream.imu.t_s, stream.imu.roll_rad)
+    pitch = np.interp(t, stream.imu.t_s, stream.imu.pitch_rad)
+    v = stream.gps_vel
+    return calibrate_magnetometer(t, mag_t, roll, pitch, v.t_s, v.course_rad, v.speed_mps)
+
+
+def prepare_stream(run: Run, calibration: Calibration | None = None, crs: str | None = None
+                   ) -> tuple[MeasurementStream, list[str]]:
+    """The front end for a comparison: ``agrinav.preprocess.build_stream`` with the given
+    calibration, else the run's stored one; when the run has a magnetometer but neither
+    holds a magnetometer calibration, it is calibrated on the run itself first (the paper's
+    procedure is an arbitrary drive), and left out if that fails. Returns the stream and
+    plain-language notes of what was done."""
+    from agrinav.preprocess import build_stream
+    from agrinav.preprocess.build import calibration_from_metadata
+
     notes: list[str] = []
+    if calibration is None:
+        calibration = calibration_from_metadata(run)
+    stream = build_stream(run, crs=crs, calibration=calibration)
     imu = run.get("/imu")
     has_mag = imu is not None and imu.has("mag")
-    if calibration is not None or not has_mag:
-        return calibration, notes
+    if not has_mag or (calibration is not None and calibration.magnetometer is not None):
+        return stream, notes
     try:
-        from agrinav.calibration.magnetometer import calibrate_magnetometer_run
-    except ImportError:
-        notes.append("the run has a magnetometer but no calibration, and the self-calibration "
-                     "(agrinav.calibration.magnetometer) is not available: the magnetometer "
-                     "heading is not used")
-        return None, notes
-    try:
-        cal = calibrate_magnetometer_run(run)
+        mag_cal = _self_calibrated_magnetometer(run, stream, calibration)
     except AgrinavError as exc:
-        notes.append(f"magnetometer self-calibration on this run failed ({exc}): the "
-                     "magnetometer heading is not used")
-        return None, notes
-    notes.append("the magnetometer was calibrated on this run itself (no calibration given; "
-                 "the paper's procedure is an arbitrary drive)")
-    return cal, notes
-
-
-def build_stream_for(run: Run, calibration: object | None = None) -> MeasurementStream:
-    """The front end: ``agrinav.preprocess.build_stream`` on a loaded run."""
-    from agrinav.preprocess import build_stream
-
-    if calibration is None:
-        return build_stream(run)
-    return build_stream(run, calibration=calibration)
+        notes.append(f"the run has a magnetometer but no calibration, and calibrating it on "
+                     f"the run failed ({exc}): the magnetometer heading is not used")
+        return stream, notes
+    mounting = calibration.mounting if calibration is not None else None
+    stream = build_stream(run, crs=crs,
+                          calibration=Calibration(magnetometer=mag_cal, mounting=mounting))
+    notes.append("the magnetometer had no calibration: it was calibrated on this run itself "
+                 f"(paper Section III.A; fitted GPS course delay {mag_cal.course_delay_s:.2f} "
+                 f"s, heading residual {np.rad2deg(mag_cal.residual_rms_rad):.1f} deg RMS)")
+    return stream, notes
 
 
 def compare_run(path: str | Path, backends: list[str] | tuple[str, ...] = ("gps", "ekf", "fg"),
                 sigma_s: float = m.DEFAULT_SIGMA_S, lag_s: float | None = None,
-                calibration: object | None = None) -> Comparison:
+                calibration: Calibration | None = None, crs: str | None = None
+                ) -> Comparison:
     """Read a run, build its stream (calibrating the magnetometer on the run when needed),
     run and score the back ends.
 
@@ -380,20 +401,20 @@ def compare_run(path: str | Path, backends: list[str] | tuple[str, ...] = ("gps"
         backends: back-end names.
         sigma_s: relative-path sigma, s.
         lag_s: ``fg`` lag, s.
-        calibration: an ``agrinav.config.Calibration`` (None: self-calibrate if needed).
+        calibration: magnetometer/mounting calibration (None: the run's stored one, else a
+            magnetometer fit on the run itself).
+        crs: global frame (None: UTM zone of the first fix).
 
     Raises:
         InputError: missing/unreadable file, no GPS, unknown back end.
     """
     run = read_run(path)
-    notes = list(run.report.lines())
+    notes: list[str] = []
     if run.get("/gps/fix") is None:
         raise InputError(f"{path}: run has no /gps/fix messages (the comparison needs the "
                          "cheap receiver's fixes)")
-    cal, cal_notes = _calibration_for(run, calibration)
-    notes += cal_notes
-    stream = build_stream_for(run, cal)
-    notes += stream.report.lines()
+    stream, cal_notes = prepare_stream(run, calibration, crs)
+    notes += cal_notes + stream.report.lines()
     reference = reference_of(run, stream)
     return compare_stream(stream, reference, backends, Path(path).stem, sigma_s, lag_s,
                           run.duration_s, tuple(notes))

@@ -1,0 +1,286 @@
+"""The report's figures, as PNG bytes (matplotlib's Agg canvas, no display, no pyplot state).
+
+Every function takes a :class:`~compare.runner.Comparison` and returns PNG bytes, or None
+when the run lacks what the figure shows. Long tracks are thinned to at most
+:data:`MAX_POINTS` points per line (plots only; scores use every sample).
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from compare import metrics as m
+from compare.runner import Comparison
+from compare.scoring_point import antenna_track
+
+MAX_POINTS = 4000
+COLORS = {"rtk": "black", "gps": "tab:gray", "ekf": "tab:blue", "ekf-smooth": "tab:cyan",
+          "fg": "tab:red", "fg-batch": "tab:orange"}
+OUTAGE_MARGIN_S = 30.0
+MAX_OUTAGE_PLOTS = 3
+
+
+def _thin(n: int) -> slice:
+    return slice(None, None, max(1, int(np.ceil(n / MAX_POINTS))))
+
+
+def _png(fig: Figure) -> bytes:
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    return buf.getvalue()
+
+
+def _color(name: str) -> str | None:
+    return COLORS.get(name)
+
+
+def _origin(cmp: Comparison) -> np.ndarray:
+    if cmp.reference is not None and len(cmp.reference.t_s):
+        return cmp.reference.pos_enu_m[0, :2]
+    g = cmp.stream.gps_pos
+    return g.pos_enu_m[0, :2] if g is not None and len(g) else np.zeros(2)
+
+
+def _estimators(cmp: Comparison):
+    """(name, trajectory, antenna track) of each successful non-gps back end."""
+    for r in cmp.results:
+        if r.ok and r.name != "gps" and r.trajectory is not None:
+            yield r.name, r.trajectory, antenna_track(r.trajectory, cmp.stream)
+
+
+def drive_path(cmp: Comparison) -> bytes:
+    """The drive in the horizontal plane: RTK, raw GPS, each estimator, implement tracks."""
+    fig = Figure(figsize=(8, 7))
+    ax = fig.add_subplot()
+    o = _origin(cmp)
+    if cmp.reference is not None:
+        p = cmp.reference.pos_enu_m
+        s = _thin(len(p))
+        ax.plot(p[s, 0] - o[0], p[s, 1] - o[1], color="black", lw=1.2, label="RTK reference")
+    g = cmp.stream.gps_pos
+    if g is not None and len(g):
+        s = _thin(len(g))
+        ax.plot(g.pos_enu_m[s, 0] - o[0], g.pos_enu_m[s, 1] - o[1], ".", ms=2,
+                color="tab:gray", label="cheap GPS")
+    for name, traj, ant in _estimators(cmp):
+        s = _thin(len(ant))
+        ax.plot(ant[s, 0] - o[0], ant[s, 1] - o[1], lw=0.9, color=_color(name), label=name)
+        if traj.implement_pos_enu_m is not None:
+            ip = traj.implement_pos_enu_m
+            ax.plot(ip[s, 0] - o[0], ip[s, 1] - o[1], lw=0.7, ls="--", color=_color(name),
+                    label=f"{name} implement")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("East (m)")
+    ax.set_ylabel("North (m)")
+    ax.set_title(f"{cmp.run}: drive path at the GPS antenna")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return _png(fig)
+
+
+def _time_axes(title: str, ylabel: str, n: int = 1):
+    fig = Figure(figsize=(9, 3.2 * n))
+    axes = [fig.add_subplot(n, 1, i + 1) for i in range(n)]
+    axes[0].set_title(title)
+    for a in axes:
+        a.set_ylabel(ylabel)
+        a.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    return fig, axes
+
+
+def velocity(cmp: Comparison) -> bytes:
+    """Horizontal speed over time: reference, GPS and each estimator."""
+    fig, (ax,) = _time_axes(f"{cmp.run}: horizontal speed", "speed (m/s)")
+    if cmp.reference is not None:
+        r = cmp.reference
+        s = _thin(len(r.t_s))
+        ax.plot(r.t_s[s], np.hypot(r.vel_enu_mps[s, 0], r.vel_enu_mps[s, 1]), color="black",
+                lw=1.0, label="reference")
+    v = cmp.stream.gps_vel
+    if v is not None and len(v):
+        s = _thin(len(v))
+        ax.plot(v.t_s[s] - v.delay_s, v.speed_mps[s], ".", ms=2, color="tab:gray",
+                label="GPS speed")
+    for name, traj, _ in _estimators(cmp):
+        s = _thin(len(traj))
+        ax.plot(traj.t_s[s], np.hypot(traj.vel_enu_mps[s, 0], traj.vel_enu_mps[s, 1]),
+                lw=0.8, color=_color(name), label=name)
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def heading(cmp: Comparison) -> bytes:
+    """Heading over time (deg CCW from East): reference, GPS course, each estimator."""
+    fig, (ax,) = _time_axes(f"{cmp.run}: heading (CCW from East)", "heading (deg)")
+    if cmp.reference is not None:
+        r = cmp.reference
+        s = _thin(len(r.t_s))
+        ax.plot(r.t_s[s], np.rad2deg(r.heading_rad[s]), ".", ms=1.5, color="black",
+                label=f"reference ({r.heading_source})")
+    v = cmp.stream.gps_vel
+    if v is not None and len(v):
+        s = _thin(len(v))
+        ax.plot(v.t_s[s] - v.delay_s, np.rad2deg(v.course_rad[s]), ".", ms=1.5,
+                color="tab:gray", label="GPS course")
+    for name, traj, _ in _estimators(cmp):
+        s = _thin(len(traj))
+        h = (traj.heading_rad[s] + np.pi) % (2 * np.pi) - np.pi
+        ax.plot(traj.t_s[s], np.rad2deg(h), ".", ms=1.5, color=_color(name), label=name)
+    ax.set_ylim(-185, 185)
+    ax.legend(fontsize=8, markerscale=4)
+    return _png(fig)
+
+
+def altitude(cmp: Comparison) -> bytes:
+    """Antenna altitude over time: RTK, GPS, each estimator, and the relative path."""
+    fig, (ax,) = _time_axes(f"{cmp.run}: antenna altitude", "altitude (m)")
+    if cmp.reference is not None:
+        r = cmp.reference
+        s = _thin(len(r.t_s))
+        ax.plot(r.t_s[s], r.pos_enu_m[s, 2], color="black", lw=1.0, label="RTK reference")
+    if cmp.path is not None:
+        s = _thin(len(cmp.path.t_s))
+        ax.plot(cmp.path.t_s[s], cmp.path.pos_enu_m[s, 2], color="black", ls=":", lw=1.0,
+                label=f"relative path (sigma {cmp.sigma_s:g} s)")
+    g = cmp.stream.gps_pos
+    if g is not None and len(g):
+        s = _thin(len(g))
+        ax.plot(g.t_s[s], g.pos_enu_m[s, 2], ".", ms=2, color="tab:gray", label="cheap GPS")
+    for name, traj, ant in _estimators(cmp):
+        s = _thin(len(traj))
+        ax.plot(traj.t_s[s], ant[s, 2], lw=0.8, color=_color(name), label=name)
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def error_over_time(cmp: Comparison) -> bytes | None:
+    """Absolute and relative horizontal error distance over time, per estimator."""
+    if not cmp.series:
+        return None
+    fig, (a1, a2) = _time_axes(f"{cmp.run}: horizontal error distance", "error (m)", 2)
+    a2.set_title(f"against the relative path (sigma {cmp.sigma_s:g} s)", fontsize=9)
+    a1.set_title(f"{cmp.run}: absolute error (against RTK)")
+    for name, se in cmp.series.items():
+        for ax, es in ((a1, se.absolute), (a2, se.relative)):
+            d = m.horizontal_distance_m(es.err_enu_m)
+            s = _thin(len(d))
+            ax.plot(es.t_s[s], d[s], lw=0.8, color=_color(name), label=name)
+    for a in (a1, a2):
+        for t0, t1 in cmp.outages_s:
+            a.axvspan(t0, t1, color="tab:red", alpha=0.1)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def error_cdf(cmp: Comparison) -> bytes | None:
+    """CDF of the absolute and the relative horizontal errors, per estimator."""
+    if not cmp.series:
+        return None
+    fig = Figure(figsize=(9, 3.6))
+    axes = [fig.add_subplot(1, 2, i + 1) for i in range(2)]
+    for name, se in cmp.series.items():
+        for ax, es in zip(axes, (se.absolute, se.relative), strict=True):
+            d, p = m.error_cdf(es.err_enu_m[es.valid])
+            s = _thin(len(d))
+            ax.plot(d[s], p[s], lw=1.0, color=_color(name), label=name)
+    for ax, title in zip(axes, ("absolute", f"relative (sigma {cmp.sigma_s:g} s)"),
+                         strict=True):
+        ax.axhline(0.95, color="k", lw=0.6, ls=":")
+        ax.set_title(f"error CDF, {title}", fontsize=10)
+        ax.set_xlabel("horizontal error (m)")
+        ax.set_ylabel("fraction of epochs")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def improvement_vs_sigma(cmp: Comparison) -> bytes | None:
+    """Relative improvement (%) against the smoothing sigma of the relative path."""
+    rows = [(n, s.rel_improvement_by_sigma) for n, s in cmp.scores.items()
+            if s.rel_improvement_by_sigma]
+    if not rows:
+        return None
+    fig = Figure(figsize=(6, 3.8))
+    ax = fig.add_subplot()
+    for name, sweep in rows:
+        x = [a for a, _ in sweep]
+        y = [b for _, b in sweep]
+        ax.plot(x, y, "o-", color=_color(name), label=name)
+    ax.axvline(cmp.sigma_s, color="k", lw=0.6, ls=":")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xscale("log")
+    ax.set_xticks(list(m.SIGMA_SWEEP_S))
+    ax.set_xticklabels([f"{s:g}" for s in m.SIGMA_SWEEP_S])
+    ax.set_xlabel("relative-path sigma (s)")
+    ax.set_ylabel("relative improvement (%)")
+    ax.set_title("relative improvement vs sigma")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def outage_zooms(cmp: Comparison) -> list[tuple[str, bytes]]:
+    """One figure per GPS outage (the first few): path and error around it."""
+    out = []
+    o = _origin(cmp)
+    for k, (t0, t1) in enumerate(cmp.outages_s[:MAX_OUTAGE_PLOTS]):
+        lo, hi = t0 - OUTAGE_MARGIN_S, t1 + OUTAGE_MARGIN_S
+        fig = Figure(figsize=(10, 4.2))
+        a1 = fig.add_subplot(1, 2, 1)
+        a2 = fig.add_subplot(1, 2, 2)
+        if cmp.reference is not None:
+            r = cmp.reference
+            w = (r.t_s >= lo) & (r.t_s <= hi)
+            a1.plot(r.pos_enu_m[w, 0] - o[0], r.pos_enu_m[w, 1] - o[1], color="black",
+                    label="RTK reference")
+        g = cmp.stream.gps_pos
+        if g is not None:
+            w = (g.t_s >= lo) & (g.t_s <= hi)
+            a1.plot(g.pos_enu_m[w, 0] - o[0], g.pos_enu_m[w, 1] - o[1], ".", ms=3,
+                    color="tab:gray", label="cheap GPS")
+        for name, traj, ant in _estimators(cmp):
+            w = (traj.t_s >= lo) & (traj.t_s <= hi)
+            a1.plot(ant[w, 0] - o[0], ant[w, 1] - o[1], lw=1.0, color=_color(name),
+                    label=name)
+        for name, se in cmp.series.items():
+            es = se.absolute
+            w = (es.t_s >= lo) & (es.t_s <= hi)
+            a2.plot(es.t_s[w], m.horizontal_distance_m(es.err_enu_m[w]), color=_color(name),
+                    label=name)
+        a2.axvspan(t0, t1, color="tab:red", alpha=0.1, label="no GPS")
+        a1.set_aspect("equal", adjustable="datalim")
+        a1.set_xlabel("East (m)")
+        a1.set_ylabel("North (m)")
+        a1.set_title(f"GPS outage {t0:.0f}-{t1:.0f} s ({t1 - t0:.0f} s)", fontsize=10)
+        a2.set_xlabel("time (s)")
+        a2.set_ylabel("absolute error (m)")
+        for a in (a1, a2):
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7)
+        fig.tight_layout()
+        out.append((f"outage {k + 1}: {t0:.0f}-{t1:.0f} s", _png(fig)))
+    return out
+
+
+def all_figures(cmp: Comparison) -> list[tuple[str, bytes]]:
+    """Every figure of a single-run report as (caption, PNG bytes), in report order."""
+    figs: list[tuple[str, bytes | None]] = [
+        ("Drive path (RTK, GPS, estimators and implement), at the GPS antenna", drive_path(cmp)),
+        ("Horizontal speed", velocity(cmp)),
+        ("Heading", heading(cmp)),
+        ("Altitude", altitude(cmp)),
+        ("Error distance over time (GPS outages shaded)", error_over_time(cmp)),
+        ("Error CDF", error_cdf(cmp)),
+        ("Relative improvement against the relative-path sigma", improvement_vs_sigma(cmp)),
+    ]
+    figs += [(f"Zoom on GPS {cap}", png) for cap, png in outage_zooms(cmp)]
+    return [(c, p) for c, p in figs if p is not None]

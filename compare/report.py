@@ -1,0 +1,387 @@
+"""Single-run comparison outputs: ``metrics.json``, ``report.md``, a self-contained
+``report.html`` (figures embedded as base64 PNG, no external links), one trajectory CSV per
+estimator and ``estimates.mcap`` with every estimate (``/estimate/<name>/fix`` in
+Foxglove's LocationFix schema and ``/estimate/<name>/state``).
+
+Every file is written to a temporary name and renamed (DESIGN.md, "Errors and bad input").
+"""
+
+from __future__ import annotations
+
+import base64
+import heapq
+import html
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrinav.errors import InputError
+from agrinav.frames import enu_to_geodetic
+from agrinav.runformat import RunWriter
+from agrinav.trajectory import Trajectory
+from compare.runner import Comparison
+
+IMPROVEMENT_FIELDS = ("abs_improvement_pct", "rel_improvement_pct")
+
+
+@dataclass(frozen=True)
+class ReportFiles:
+    """Paths of what :func:`write_report` wrote."""
+
+    out_dir: Path
+    metrics_json: Path
+    report_md: Path
+    report_html: Path
+    trajectories_csv: tuple[Path, ...]
+    estimates_mcap: Path | None
+    notes: tuple[str, ...]
+
+
+# ------------------------------------------------------------------------ helpers
+
+
+def write_atomic(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same folder, then rename."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def ensure_dir(path: str | Path) -> Path:
+    """Create the output folder (and parents); InputError when that is impossible."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot create the output folder ({exc.strerror or exc})"
+                         ) from None
+    if not p.is_dir():
+        raise InputError(f"{p}: exists and is not a folder")
+    return p
+
+
+def _num(x: float | None) -> float | None:
+    """JSON-ready number: NaN/inf and None become null."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _fmt(x: float | None, digits: int = 2) -> str:
+    if x is None or not math.isfinite(float(x)):
+        return "–"
+    return f"{float(x):.{digits}f}"
+
+
+# ---------------------------------------------------------------------- metrics
+
+
+def metrics_dict(cmp: Comparison) -> dict[str, Any]:
+    """The ``metrics.json`` document (issue 6's shape plus extra figures per estimator)."""
+    est: dict[str, dict[str, Any]] = {}
+    for r in cmp.results:
+        row: dict[str, Any] = {"status": "ok" if r.ok else "failed"}
+        if not r.ok:
+            row["error"] = r.error
+        sc = cmp.scores.get(r.name)
+        ab = sc.absolute if sc is not None else None
+        rel = sc.relative if sc is not None else None
+        row.update({
+            "abs_cep95_m": _num(ab.cep95_m) if ab else None,
+            "rel_cep95_m": _num(rel.cep95_m) if rel else None,
+        })
+        if r.name != "gps":
+            row["abs_improvement_pct"] = _num(sc.abs_improvement_pct) if sc else None
+            row["rel_improvement_pct"] = _num(sc.rel_improvement_pct) if sc else None
+        row.update({
+            "wall_s": _num(r.wall_s),
+            "realtime_factor": _num(r.realtime_factor),
+            "abs_rmse_m": _num(ab.rmse_m) if ab else None,
+            "abs_max_m": _num(ab.max_m) if ab else None,
+            "rel_rmse_m": _num(rel.rmse_m) if rel else None,
+            "rel_max_m": _num(rel.max_m) if rel else None,
+            "scored_epochs": ab.n if ab else 0,
+            "pass_to_pass_m": _num(sc.pass_to_pass_m) if sc else None,
+            "rel_altitude_95_m": _num(sc.rel_altitude_95_m) if sc else None,
+            "velocity_95_mps": _num(sc.velocity_95_mps) if sc else None,
+            "heading_95_deg": _num(sc.heading_95_deg) if sc else None,
+            "estimates": len(r.trajectory) if r.trajectory is not None else 0,
+        })
+        if sc is not None and sc.rel_improvement_by_sigma:
+            row["rel_improvement_pct_by_sigma"] = {f"{s:g}": _num(v)
+                                                   for s, v in sc.rel_improvement_by_sigma}
+        est[r.name] = row
+    return {
+        "run": cmp.run,
+        "duration_s": float(cmp.duration_s),
+        "relative_sigma_s": float(cmp.sigma_s),
+        "has_reference": cmp.reference is not None,
+        "scoring_point": "GPS antenna",
+        "gps_outages_s": [[a, b] for a, b in cmp.outages_s],
+        "notes": list(cmp.notes),
+        "estimators": est,
+    }
+
+
+# ------------------------------------------------------------------ text reports
+
+TABLE_HEAD = ("estimator", "abs CEP95 (m)", "rel CEP95 (m)", "abs impr. (%)", "rel impr. (%)",
+              "abs RMSE (m)", "abs max (m)", "pass-to-pass 15 min (m)", "rel alt 95 (m)",
+              "vel 95 (m/s)", "heading 95 (deg)", "wall (s)", "x real time")
+
+
+def table_rows(cmp: Comparison) -> list[list[str]]:
+    """The Table III-style rows (strings), one per back end in the order run."""
+    rows = []
+    for r in cmp.results:
+        if not r.ok:
+            rows.append([r.name, f"FAILED: {r.error}"] + [""] * (len(TABLE_HEAD) - 2))
+            continue
+        sc = cmp.scores.get(r.name)
+        ab = sc.absolute if sc else None
+        rel = sc.relative if sc else None
+        rows.append([
+            r.name, _fmt(ab.cep95_m if ab else None), _fmt(rel.cep95_m if rel else None),
+            "" if r.name == "gps" else _fmt(sc.abs_improvement_pct if sc else None, 1),
+            "" if r.name == "gps" else _fmt(sc.rel_improvement_pct if sc else None, 1),
+            _fmt(ab.rmse_m if ab else None), _fmt(ab.max_m if ab else None),
+            _fmt(sc.pass_to_pass_m if sc else None), _fmt(sc.rel_altitude_95_m if sc else None),
+            _fmt(sc.velocity_95_mps if sc else None),
+            _fmt(sc.heading_95_deg if sc else None, 1),
+            _fmt(r.wall_s, 3), _fmt(r.realtime_factor, 0),
+        ])
+    return rows
+
+
+def _md_table(head: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(c.replace("|", "/") for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _sigma_rows(cmp: Comparison) -> tuple[list[str], list[list[str]]]:
+    sweeps = {n: dict(s.rel_improvement_by_sigma) for n, s in cmp.scores.items()
+              if s.rel_improvement_by_sigma}
+    sigmas = sorted({s for d in sweeps.values() for s in d})
+    head = ["estimator"] + [f"sigma {s:g} s" for s in sigmas]
+    rows = [[n] + [_fmt(d.get(s), 1) for s in sigmas] for n, d in sweeps.items()]
+    return head, rows
+
+
+def scoring_text(cmp: Comparison) -> str:
+    """How the figures were computed, in one paragraph."""
+    return (f"Scores are horizontal errors of the GPS antenna point at the reference epochs "
+            f"(estimates interpolated, never across gaps). Relative path: the RTK reference "
+            f"plus the Gaussian-smoothed (cheap GPS − reference) error, smoothing sigma "
+            f"**{cmp.sigma_s:g} s**. CEP95 is the radius holding 95 % of the errors; "
+            f"improvement = 100·(1 − (r_est / r_gps)²), the reduction of the 95 % circle's "
+            f"area against raw GPS. Pass-to-pass: 95 % of |e(t + 900 s) − e(t)| (– when the "
+            f"run is shorter than 15 min).")
+
+
+def render_markdown(cmp: Comparison, figure_names: list[tuple[str, str]] | None = None) -> str:
+    """``report.md``: the table, the sigma sweep, notes, and figure file references."""
+    out = [f"# Comparison: {cmp.run}", "",
+           f"Duration {cmp.duration_s:.0f} s; relative-path sigma {cmp.sigma_s:g} s; "
+           f"GPS outages: {len(cmp.outages_s)}.", "", scoring_text(cmp), "",
+           _md_table(TABLE_HEAD, table_rows(cmp)), ""]
+    head, rows = _sigma_rows(cmp)
+    if rows:
+        out += ["## Relative improvement (%) against sigma", "", _md_table(head, rows), ""]
+    if cmp.notes:
+        out += ["## Notes", ""] + [f"- {n}" for n in cmp.notes] + [""]
+    if figure_names:
+        out += ["## Figures", ""] + [f"![{c}]({f})" for c, f in figure_names] + [""]
+    return "\n".join(out)
+
+
+CSS = """body{font-family:sans-serif;margin:2em;max-width:75em;color:#222}
+table{border-collapse:collapse;margin:1em 0;font-size:0.9em}
+th,td{border:1px solid #bbb;padding:0.3em 0.6em;text-align:right}
+th:first-child,td:first-child{text-align:left}
+th{background:#eee}.fail{color:#b00}.short{color:#b00;font-weight:bold}
+.note{background:#fff8e0;padding:0.5em 1em;border-left:4px solid #e0b000}
+figure{margin:1.5em 0}figcaption{font-size:0.9em;color:#555}img{max-width:100%}"""
+
+
+def html_table(head: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
+    """An HTML table (cells escaped; a row whose second cell starts FAILED is marked)."""
+    parts = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
+    for row in rows:
+        cls = ' class="fail"' if len(row) > 1 and row[1].startswith("FAILED") else ""
+        parts.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row)
+                     + "</tr>")
+    parts.append("</table>")
+    return "\n".join(parts)
+
+
+def html_page(title: str, body: list[str]) -> str:
+    """A whole self-contained HTML page."""
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>\n"
+            + "\n".join(body) + "\n</body></html>\n")
+
+
+def html_figure(caption: str, png: bytes) -> str:
+    b64 = base64.b64encode(png).decode("ascii")
+    return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{b64}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def _md_inline(text: str) -> str:
+    """Escaped text with **bold** kept."""
+    parts = html.escape(text).split("**")
+    return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def comparison_body(cmp: Comparison, figures: list[tuple[str, bytes]], level: int = 1
+                    ) -> list[str]:
+    """The HTML body of one run's comparison (headings at ``level``)."""
+    h, h2 = f"h{level}", f"h{level + 1}"
+    body = [f"<{h}>Comparison: {html.escape(cmp.run)}</{h}>",
+            f"<p>Duration {cmp.duration_s:.0f} s; relative-path sigma "
+            f"<b>{cmp.sigma_s:g} s</b>; GPS outages: {len(cmp.outages_s)}.</p>",
+            f"<p>{_md_inline(scoring_text(cmp))}</p>",
+            html_table(TABLE_HEAD, table_rows(cmp))]
+    head, rows = _sigma_rows(cmp)
+    if rows:
+        body += [f"<{h2}>Relative improvement (%) against sigma</{h2}>",
+                 html_table(head, rows)]
+    if cmp.notes:
+        body += [f"<{h2}>Notes</{h2}>", '<div class="note"><ul>']
+        body += [f"<li>{html.escape(n)}</li>" for n in cmp.notes]
+        body += ["</ul></div>"]
+    body += [html_figure(c, p) for c, p in figures]
+    return body
+
+
+def render_html(cmp: Comparison, figures: list[tuple[str, bytes]]) -> str:
+    """``report.html``: self-contained (inline CSS, figures as base64 PNG)."""
+    return html_page(f"agrinav comparison: {cmp.run}", comparison_body(cmp, figures))
+
+
+# --------------------------------------------------------------- trajectory files
+
+
+def _fix_message_bytes(traj: Trajectory) -> list[tuple[int, bytes]]:
+    """Foxglove LocationFix messages (JSON bytes) of a trajectory's tractor origin."""
+    t_ns = traj.t0_ns + np.rint(traj.t_s * 1e9).astype(np.int64)
+    geo = enu_to_geodetic(traj.pos_enu_m, traj.crs)
+    sig = np.asarray(traj.sigma_en_m, dtype=float)
+    known = np.all(np.isfinite(sig), axis=1)
+    var = np.where(known[:, None], sig * sig, 0.0)
+    out = []
+    # One message each: JSON encoding is per message by nature; %-templates keep it quick.
+    for tn, (lat, lon, alt), (ve, vn), k in zip(t_ns.tolist(), geo.tolist(), var.tolist(),
+                                                  known.tolist(), strict=True):
+        msg = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"%s","latitude":%.9f,'
+               '"longitude":%.9f,"altitude":%.4f,"position_covariance":[%.6f,0,0,0,%.6f,0,'
+               '0,0,0],"position_covariance_type":%d}'
+               % (tn // 1_000_000_000, tn % 1_000_000_000, traj.name, lat, lon, alt, ve, vn,
+                  2 if k else 0))
+        out.append((tn, msg.encode()))
+    return out
+
+
+def _state_message_bytes(traj: Trajectory) -> list[tuple[int, bytes]]:
+    """``agrinav.EstimateState`` messages (JSON bytes) of a trajectory."""
+    t_ns = traj.t0_ns + np.rint(traj.t_s * 1e9).astype(np.int64)
+    sig = np.nan_to_num(np.asarray(traj.sigma_en_m, dtype=float), nan=-1.0)
+    dr = (traj.dead_reckoning if traj.dead_reckoning is not None
+          else np.zeros(len(traj), dtype=bool))
+    imp = traj.implement_pos_enu_m
+    out = []
+    for i, tn in enumerate(t_ns.tolist()):
+        p, v = traj.pos_enu_m[i], traj.vel_enu_mps[i]
+        msg = ('{"t_ns":%d,"pos_enu_m":[%.4f,%.4f,%.4f],"vel_enu_mps":[%.4f,%.4f,%.4f],'
+               '"heading_rad":%.7f,"dead_reckoning":%d'
+               % (tn, p[0], p[1], p[2], v[0], v[1], v[2], traj.heading_rad[i], int(dr[i])))
+        if sig[i, 0] >= 0 and sig[i, 1] >= 0:
+            msg += ',"sigma_east_m":%.4f,"sigma_north_m":%.4f' % (sig[i, 0], sig[i, 1])
+        if imp is not None and np.all(np.isfinite(imp[i])):
+            msg += ',"implement_pos_enu_m":[%.4f,%.4f,%.4f]' % tuple(imp[i])
+        out.append((tn, (msg + "}").encode()))
+    return out
+
+
+def write_estimates_mcap(cmp: Comparison, path: Path) -> Path | None:
+    """All successful estimates in one MCAP (``/estimate/<name>/fix`` and ``/state``), in
+    time order; None when no back end produced anything."""
+    streams = []
+    for r in cmp.results:
+        if r.ok and r.trajectory is not None and np.all(np.isfinite(r.trajectory.pos_enu_m)):
+            streams.append([(tn, f"/estimate/{r.name}/fix", b)
+                            for tn, b in _fix_message_bytes(r.trajectory)])
+            streams.append([(tn, f"/estimate/{r.name}/state", b)
+                            for tn, b in _state_message_bytes(r.trajectory)])
+    if not streams:
+        return None
+    meta = {"agrinav.compare": {"run": cmp.run, "crs": cmp.stream.crs,
+                                "relative_sigma_s": f"{cmp.sigma_s:g}"}}
+    with RunWriter(path, cmp.stream.vehicle, meta) as w:
+        for tn, topic, data in heapq.merge(*streams, key=lambda x: x[0]):
+            w.write(topic, tn, data)
+    return path
+
+
+def write_trajectory_csvs(cmp: Comparison, out_dir: Path) -> tuple[list[Path], list[str]]:
+    """``<name>.csv`` per successful back end with DESIGN.md's trajectory CSV, written by
+    ``agrinav.trajectory_io`` (the one CSV writer); a note when it is unavailable."""
+    try:
+        from agrinav.trajectory_io import write_trajectory_csv
+    except ImportError:
+        return [], ["trajectory CSVs not written: agrinav.trajectory_io (the trajectory CSV "
+                    "writer) is not available in this installation"]
+    paths = []
+    for r in cmp.results:
+        if r.ok and r.trajectory is not None:
+            p = out_dir / f"{r.name}.csv"
+            write_trajectory_csv(p, r.trajectory)
+            paths.append(p)
+    return paths, []
+
+
+def write_report(cmp: Comparison, out_dir: str | Path, figures: bool = True) -> ReportFiles:
+    """Write every single-run output into ``out_dir`` (created if needed).
+
+    Args:
+        cmp: the comparison.
+        out_dir: output folder.
+        figures: draw the figures (the suite's per-drive folders always do).
+    """
+    from compare.plots import all_figures
+
+    d = ensure_dir(out_dir)
+    csvs, notes = write_trajectory_csvs(cmp, d)
+    mcap = write_estimates_mcap(cmp, d / "estimates.mcap")
+    if notes:
+        from dataclasses import replace
+
+        cmp = replace(cmp, notes=cmp.notes + tuple(notes))
+    figs = all_figures(cmp) if figures else []
+    fig_files = []
+    fig_dir = d / "figures"
+    if figs:
+        fig_dir.mkdir(exist_ok=True)
+    for i, (cap, png) in enumerate(figs):
+        name = f"figures/{i + 1:02d}.png"
+        write_atomic(d / name, png)
+        fig_files.append((cap, name))
+    mj = write_atomic(d / "metrics.json",
+                      (json.dumps(metrics_dict(cmp), indent=2) + "\n").encode())
+    md = write_atomic(d / "report.md", render_markdown(cmp, fig_files).encode())
+    ht = write_atomic(d / "report.html", render_html(cmp, figs).encode())
+    return ReportFiles(d, mj, md, ht, tuple(csvs), mcap, cmp.notes)
