@@ -1,0 +1,126 @@
+"""All tunables of the EKF in one typed, frozen record, with the paper's values as defaults.
+
+Process noise (paper Table I). The table gives one sigma per state but not the time step it
+belongs to. Here each value is read as the standard deviation accumulated over one second
+of driving, i.e. the state's white-noise power spectral density: a predict over ``dt`` seconds
+adds ``sigma^2 * dt`` to the state's variance. That makes the filter's behaviour independent
+of the IMU rate (at 100 Hz a per-step reading would be a hundred times larger per second).
+The colored-noise states get their discrete Qd from the receiver model (paper V.D).
+
+Measurement noise (paper Table II): GPS position ``(HDOP * 1 m)^2`` per horizontal axis and
+``(VDOP * 15 m)^2`` up; GPS velocity (1 m/s)^2; radar (0.5 m/s)^2 and wheel (0.25 m/s)^2 per
+axis; GPS course (2 deg)^2, magnetometer (7 deg)^2, the same for eq. (15)'s course rows.
+A GPS value that is not fresh (``age_s`` > 0) has its sigma multiplied by
+``1 + stale_sigma_growth_per_s * age_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from agrinav.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """EKF tuning. Angles in rad unless the name says deg; sigmas are one standard deviation.
+
+    Attributes:
+        q_pos_m: Table I position sigmas (E, N, U), m per sqrt(s) of driving.
+        q_vel_mps: Table I velocity sigmas (E, N, U), m/s per sqrt(s).
+        q_heading_rad: Table I heading sigma, rad per sqrt(s).
+        r_pos_per_hdop_m: Table II horizontal GPS sigma per unit HDOP, m.
+        r_alt_per_vdop_m: Table II vertical GPS sigma per unit VDOP, m.
+        r_gps_vel_mps: Table II GPS velocity sigma per axis, m/s.
+        r_radar_mps: Table II radar velocity sigma per axis, m/s.
+        r_wheel_mps: Table II wheel velocity sigma per axis, m/s.
+        r_gps_course_deg: Table II GPS course sigma, deg.
+        r_mag_deg: Table II magnetometer heading sigma, deg.
+        course_speed_sigma_mps: extra course noise at low speed: the course sigma becomes
+            ``sqrt(r^2 + (course_speed_sigma_mps / speed)^2)`` rad (speed noise over speed).
+        default_hdop, default_vdop: DOP used when a fix carries none.
+        stale_sigma_growth_per_s: sigma growth of a repeated (not fresh) GPS value, 1/s.
+        colored_noise: estimate the receiver's colored position error (paper V.D); False
+            gives the plain white-noise filter (7 states).
+        colored_exact_phi: discretize the colored-noise block exactly (exp(A dt) and Van
+            Loan's Qd) instead of eq. (16)'s Euler step.
+        course_velocity_rows: also use eq. (15)'s rows atan2(v_y, v_x) for GPS course and
+            magnetometer heading.
+        min_course_speed_mps: GPS course and the course-from-velocity rows are used only
+            above this speed, m/s.
+        mag_max_rate_hz: magnetometer headings are used at most this often, Hz (its errors
+            are slow, so more updates would only over-weight them).
+        use_gps_velocity, use_gps_course, use_wheel, use_radar, use_magnetometer: switches.
+        gate_gps_position, gate_gps_velocity, gate_speed, gate_heading: chi-square gate
+            probabilities per measurement type (None: no gate). A measurement whose
+            normalized innovation squared exceeds the chi-square quantile is rejected.
+        gps_max_consecutive_rejects: after this many GPS fixes in a row were gated out, the
+            next one is accepted without the gate (the filter, not the receiver, is lost).
+        output_rate_hz: rate of the batch trajectory and of streaming estimates, Hz.
+        dead_reckoning_after_s: an estimate is dead reckoning when no GPS fix was used for
+            this long, s.
+        imu_gap_s: an IMU sample older than this is not held over a gap (zero input), s.
+        init_vel_sigma_mps: initial velocity sigma, m/s.
+        init_heading_sigma_course_deg, init_heading_sigma_mag_deg,
+        init_heading_sigma_displacement_deg: initial heading sigma by its source, deg.
+        init_min_displacement_m: displacement between fixes that fixes the start heading, m.
+    """
+
+    q_pos_m: tuple[float, float, float] = (0.3, 0.3, 0.05)
+    q_vel_mps: tuple[float, float, float] = (0.03, 0.03, 0.01)
+    q_heading_rad: float = 0.017
+    r_pos_per_hdop_m: float = 1.0
+    r_alt_per_vdop_m: float = 15.0
+    r_gps_vel_mps: float = 1.0
+    r_radar_mps: float = 0.5
+    r_wheel_mps: float = 0.25
+    r_gps_course_deg: float = 2.0
+    r_mag_deg: float = 7.0
+    course_speed_sigma_mps: float = 0.1
+    default_hdop: float = 1.5
+    default_vdop: float = 2.0
+    stale_sigma_growth_per_s: float = 0.5
+    colored_noise: bool = True
+    colored_exact_phi: bool = False
+    course_velocity_rows: bool = True
+    min_course_speed_mps: float = 1.0
+    mag_max_rate_hz: float = 1.0
+    use_gps_velocity: bool = True
+    use_gps_course: bool = True
+    use_wheel: bool = True
+    use_radar: bool = True
+    use_magnetometer: bool = True
+    gate_gps_position: float | None = 0.9999
+    gate_gps_velocity: float | None = 0.9999
+    gate_speed: float | None = 0.9999
+    gate_heading: float | None = 0.9999
+    gps_max_consecutive_rejects: int = 5
+    output_rate_hz: float = 10.0
+    dead_reckoning_after_s: float = 2.5
+    imu_gap_s: float = 0.5
+    init_vel_sigma_mps: float = 0.5
+    init_heading_sigma_course_deg: float = 5.0
+    init_heading_sigma_mag_deg: float = 10.0
+    init_heading_sigma_displacement_deg: float = 15.0
+    init_min_displacement_m: float = 15.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or v is None:
+                continue
+            vals = v if isinstance(v, tuple) else (v,)
+            for x in vals:
+                if not isinstance(x, int | float) or not math.isfinite(x) or x < 0:
+                    raise ConfigError(f"EkfConfig.{f.name}: expected finite numbers >= 0, "
+                                      f"got {v!r}")
+        for name in ("gate_gps_position", "gate_gps_velocity", "gate_speed", "gate_heading"):
+            p = getattr(self, name)
+            if p is not None and not 0.0 < p < 1.0:
+                raise ConfigError(f"EkfConfig.{name}: a probability in (0, 1) or None, got {p}")
+        for name in ("output_rate_hz", "r_pos_per_hdop_m", "r_alt_per_vdop_m", "r_gps_vel_mps",
+                     "r_radar_mps", "r_wheel_mps", "r_gps_course_deg", "r_mag_deg",
+                     "mag_max_rate_hz", "default_hdop", "default_vdop"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"EkfConfig.{name}: must be > 0, got {getattr(self, name)}")

@@ -1,0 +1,318 @@
+"""One EKF step at a time: the predict and the per-measurement updates that the batch and
+the streaming modes share, and the start-up from the first fixes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agrinav.config import VehicleConfig
+from agrinav.frames import wrap_angle
+from agrinav_ekf.config import EkfConfig
+from agrinav_ekf.model import (
+    PSI,
+    ColoredDiscretizer,
+    StateLayout,
+    h_course_from_velocity,
+    h_forward_speed,
+    h_gps_position,
+    h_gps_velocity,
+    h_heading,
+    predict_mean,
+    process_noise,
+    transition,
+)
+from agrinav_ekf.update import chi2_gate, ensure_pd, innovation, joseph_update
+
+_SPEED_Z = np.zeros(3)
+
+
+@dataclass
+class UpdateCounts:
+    """Accepted and rejected (gated) updates per measurement type, and skipped inputs."""
+
+    accepted: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    def bump(self, table: str, kind: str, n: int = 1) -> None:
+        d = getattr(self, table)
+        d[kind] = d.get(kind, 0) + n
+
+    def lines(self) -> list[str]:
+        out = []
+        for kind in sorted(set(self.accepted) | set(self.rejected)):
+            out.append(f"{kind}: {self.accepted.get(kind, 0)} used, "
+                       f"{self.rejected.get(kind, 0)} gated out")
+        out.extend(f"{kind}: {n} skipped" for kind, n in sorted(self.skipped.items()))
+        return out
+
+
+def stationary_covariance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Stationary covariance of ``d/dt delta = A delta + B w`` (unit white w)."""
+    from scipy.linalg import solve_continuous_lyapunov
+
+    p = solve_continuous_lyapunov(a, -np.outer(b, b))
+    return 0.5 * (p + p.T)
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """The filter's first state: time (s since t0), mean (n,), covariance (n, n), and what
+    fixed the heading (``course``, ``magnetometer`` or ``displacement``)."""
+
+    t_s: float
+    x: np.ndarray
+    p: np.ndarray
+    heading_source: str
+
+
+class Startup:
+    """Collects the first fixes and speeds until a heading is known, then gives the
+    :class:`InitialState` (no hand-set heading: GPS course once moving, else the
+    magnetometer, else the displacement between fixes)."""
+
+    def __init__(self, config: EkfConfig, vehicle: VehicleConfig, layout: StateLayout) -> None:
+        self.cfg = config
+        self.lever = np.asarray(vehicle.gps_antenna_m, dtype=float)
+        self.layout = layout
+        self.first_fix: np.ndarray | None = None
+        self.fix: tuple[float, np.ndarray, float, float] | None = None
+        self.speed_mps: float | None = None
+        self.gps_speed_mps: float | None = None
+        self.roll_rad = 0.0
+        self.pitch_rad = 0.0
+
+    def attitude(self, roll_rad: float, pitch_rad: float) -> None:
+        self.roll_rad, self.pitch_rad = roll_rad, pitch_rad
+
+    def add_speed(self, speed_mps: float) -> None:
+        """A wheel or radar forward speed, m/s (signed)."""
+        self.speed_mps = speed_mps
+
+    def add_fix(self, t_s: float, pos_enu_m: np.ndarray, hdop: float, vdop: float
+                ) -> InitialState | None:
+        self.fix = (t_s, np.asarray(pos_enu_m, dtype=float), hdop, vdop)
+        if self.first_fix is None:
+            self.first_fix = self.fix[1]
+            return None
+        d = self.fix[1][:2] - self.first_fix[:2]
+        if math.hypot(d[0], d[1]) >= self.cfg.init_min_displacement_m:
+            psi = math.atan2(d[1], d[0])
+            if self.speed_mps is not None and self.speed_mps < 0:
+                psi += math.pi  # reversing: the tractor points against its track
+            return self._make(t_s, psi, self.cfg.init_heading_sigma_displacement_deg,
+                              "displacement")
+        return None
+
+    def add_course(self, t_s: float, course_rad: float, speed_mps: float,
+                   turned_since_rad: float) -> InitialState | None:
+        """GPS course (ENU, rad) describing ``t - delay``; ``turned_since_rad`` is the yaw
+        turned since then (IMU)."""
+        self.gps_speed_mps = speed_mps
+        if self.fix is None or speed_mps < self.cfg.min_course_speed_mps:
+            return None
+        psi = course_rad + turned_since_rad
+        if self.speed_mps is not None and self.speed_mps < 0:
+            psi += math.pi
+        return self._make(t_s, psi, self.cfg.init_heading_sigma_course_deg, "course")
+
+    def add_heading(self, t_s: float, heading_rad: float) -> InitialState | None:
+        if self.fix is None:
+            return None
+        return self._make(t_s, heading_rad, self.cfg.init_heading_sigma_mag_deg,
+                          "magnetometer")
+
+    def _make(self, t_s: float, psi: float, sigma_psi_deg: float, source: str) -> InitialState:
+        cfg, lay = self.cfg, self.layout
+        t_fix, pos, hdop, vdop = self.fix  # type: ignore[misc]
+        hdop = hdop if np.isfinite(hdop) else cfg.default_hdop
+        vdop = vdop if np.isfinite(vdop) else cfg.default_vdop
+        psi = float(wrap_angle(psi))
+        speed = self.speed_mps
+        if speed is None:
+            speed = self.gps_speed_mps or 0.0
+        x = np.zeros(lay.n)
+        c, s = math.cos(psi), math.sin(psi)
+        x[3], x[4] = speed * c, speed * s
+        from agrinav_ekf.model import _rp, _rz
+
+        r = _rz(psi) @ (_rp(self.roll_rad, self.pitch_rad) @ self.lever)
+        x[0:3] = pos - r + x[3:6] * (t_s - t_fix)
+        p = np.zeros((lay.n, lay.n))
+        sig_h = hdop * cfg.r_pos_per_hdop_m
+        lever_h = math.hypot(r[0], r[1]) * math.radians(sigma_psi_deg)
+        p[0, 0] = p[1, 1] = sig_h**2 + lever_h**2 + (cfg.init_vel_sigma_mps * (t_s - t_fix))**2
+        p[2, 2] = (vdop * cfg.r_alt_per_vdop_m) ** 2
+        p[3, 3] = p[4, 4] = cfg.init_vel_sigma_mps**2
+        p[5, 5] = 0.1**2
+        p[PSI, PSI] = math.radians(sigma_psi_deg) ** 2
+        if lay.colored is not None:
+            # p is taken from a fix holding the colored error C delta: e_p = C delta + w and
+            # e_delta = -delta are correlated (delta at its stationary covariance)
+            m = lay.colored
+            for axis, sl, a, b, cc in ((0, lay.dx, m.a_x, m.b_x, m.c_x),
+                                       (1, lay.dy, m.a_y, m.b_y, m.c_y)):
+                pst = stationary_covariance(a, b)
+                p[sl, sl] = pst
+                p[axis, axis] += float(cc @ pst @ cc)
+                p[axis, sl] = p[sl, axis] = -(cc @ pst)
+        return InitialState(t_s, x, p, source)
+
+
+class EkfCore:
+    """The filter's state and its steps. ``x`` (n,), ``p`` (n, n); ``t_s`` the time of the
+    state, s since t0. Each update method counts what it used or gated out."""
+
+    def __init__(self, config: EkfConfig, layout: StateLayout, vehicle: VehicleConfig,
+                 init: InitialState) -> None:
+        self.cfg = config
+        self.layout = layout
+        self.lever = np.asarray(vehicle.gps_antenna_m, dtype=float)
+        self.x = init.x.copy()
+        self.p = init.p.copy()
+        self.t_s = init.t_s
+        self.last_gps_s = init.t_s
+        self.gps_rejects = 0
+        self.counts = UpdateCounts()
+        self.disc = ColoredDiscretizer(layout.colored, config.colored_exact_phi)
+        self.q_pos = np.square(np.asarray(config.q_pos_m, dtype=float))
+        self.q_vel = np.square(np.asarray(config.q_vel_mps, dtype=float))
+        self.q_psi = config.q_heading_rad**2
+        c = config
+        self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
+        self.r_wheel = np.eye(3) * c.r_wheel_mps**2
+        self.r_radar = np.eye(3) * c.r_radar_mps**2
+        self.gate_pos = chi2_gate(c.gate_gps_position, 3)
+        self.gate_vel = chi2_gate(c.gate_gps_velocity, 2)
+        self.gate_speed = chi2_gate(c.gate_speed, 3)
+        self._n_updates = 0
+
+    # ---------------------------------------------------------------- predict
+    def predict(self, t_s: float, dpsi_rad: float, dv_mps: np.ndarray, dp_m: np.ndarray
+                ) -> None:
+        """Propagate over a segment of ``t_s`` seconds with the given input increments
+        (:class:`~agrinav_ekf.model.Increments` of one segment)."""
+        lay = self.layout
+        phi_dx, phi_dy, qd_dx, qd_dy = self.disc(t_s)
+        f = transition(self.x, t_s, dv_mps, dp_m, phi_dx, phi_dy, lay)
+        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy, lay)
+        self.x = predict_mean(self.x, t_s, dpsi_rad, dv_mps, dp_m, phi_dx, phi_dy, lay)
+        self.x[PSI] = (self.x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        p = f @ self.p @ f.T + q
+        self.p = 0.5 * (p + p.T)
+        self.t_s += t_s
+
+    def segment_model(self, x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Transition and process noise of one segment linearized at ``x`` (for RTS)."""
+        phi_dx, phi_dy, qd_dx, qd_dy = self.disc(t_s)
+        f = transition(x, t_s, dv_mps, dp_m, phi_dx, phi_dy, self.layout)
+        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
+                          self.layout)
+        return f, q
+
+    # ---------------------------------------------------------------- updates
+    def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
+               gate: float) -> bool:
+        res = joseph_update(self.x, self.p, resid, h, r, gate)
+        if not res.accepted:
+            self.counts.bump("rejected", kind)
+            return False
+        self.x, self.p = res.x, res.p
+        self.counts.bump("accepted", kind)
+        self._n_updates += 1
+        if self._n_updates % 256 == 0 or not np.all(np.diag(self.p) > 0):
+            self.p = ensure_pd(self.p)
+        return True
+
+    def gps_position(self, pos_enu_m: np.ndarray, hdop: float, vdop: float, age_s: float,
+                     roll_rad: float, pitch_rad: float) -> bool:
+        """Antenna fix (3,), m; DOPs; age of the fix, s; tractor roll/pitch, rad."""
+        cfg = self.cfg
+        hdop = hdop if hdop == hdop else cfg.default_hdop  # NaN check, scalar and fast
+        vdop = vdop if vdop == vdop else cfg.default_vdop
+        grow = 1.0 + cfg.stale_sigma_growth_per_s * max(age_s, 0.0) if age_s == age_s else 1.0
+        sh = hdop * cfg.r_pos_per_hdop_m * grow
+        sv = vdop * cfg.r_alt_per_vdop_m * grow
+        r = np.diag([sh * sh, sh * sh, sv * sv])
+        z_pred, h = h_gps_position(self.x, self.lever, roll_rad, pitch_rad, self.layout)
+        gate = self.gate_pos
+        if self.gps_rejects >= cfg.gps_max_consecutive_rejects:
+            gate = float("inf")  # many in a row: the filter drifted, not the receiver
+        ok = self._apply("gps_position", pos_enu_m - z_pred, h, r, gate)
+        if ok:
+            self.last_gps_s = self.t_s
+            self.gps_rejects = 0
+        else:
+            self.gps_rejects += 1
+        return ok
+
+    def gps_velocity(self, vel_en_mps: np.ndarray, speed_mps: float, course_rad: float,
+                     delay_dv_mps: np.ndarray, delay_dpsi_rad: float) -> None:
+        """GPS velocity (2,) m/s, speed m/s and course rad (ENU), describing ``t - delay``;
+        ``delay_dv_mps`` (2,) and ``delay_dpsi_rad``: the IMU's velocity change (current
+        heading frame) and yaw over the delay."""
+        cfg = self.cfg
+        if cfg.use_gps_velocity:
+            z_pred, h = h_gps_velocity(self.x, delay_dv_mps, self.layout)
+            self._apply("gps_velocity", vel_en_mps - z_pred, h, self.r_vel, self.gate_vel)
+        if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
+            return
+        x = self.x
+        sig = math.radians(cfg.r_gps_course_deg)
+        var = sig * sig + (cfg.course_speed_sigma_mps / speed_mps) ** 2
+        fwd = math.cos(x[PSI]) * x[3] + math.sin(x[PSI]) * x[4]
+        offset = -delay_dpsi_rad + (math.pi if fwd < 0 else 0.0)
+        z1, h1 = h_heading(x, offset, self.layout)
+        zs, hs, vs = [z1], [h1], [var]
+        if cfg.course_velocity_rows and math.hypot(x[3], x[4]) >= cfg.min_course_speed_mps:
+            z2, h2 = h_course_from_velocity(x, delay_dv_mps, self.layout)
+            zs.append(z2)
+            hs.append(h2)
+            vs.append(var)
+        self._heading_update("gps_course", course_rad, zs, hs, vs)
+
+    def _heading_update(self, kind: str, z: float, zs: list[np.ndarray],
+                        hs: list[np.ndarray], vs: list[float]) -> None:
+        z_pred = np.concatenate(zs)
+        rows = tuple(range(z_pred.shape[0]))
+        resid = innovation(np.full(z_pred.shape[0], z), z_pred, rows)
+        gate = chi2_gate(self.cfg.gate_heading, len(rows))
+        self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
+
+    def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
+        """Wheel or radar forward speed, m/s (signed)."""
+        z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
+        z = _SPEED_Z.copy()
+        z[0] = speed_mps
+        if radar:
+            self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed)
+        else:
+            self._apply("wheel", z - z_pred, h, self.r_wheel, self.gate_speed)
+
+    def magnetometer(self, heading_rad: float) -> None:
+        """Calibrated magnetometer heading, rad (ENU)."""
+        cfg = self.cfg
+        x = self.x
+        var = math.radians(cfg.r_mag_deg) ** 2
+        z1, h1 = h_heading(x, 0.0, self.layout)
+        zs, hs, vs = [z1], [h1], [var]
+        if cfg.course_velocity_rows and math.hypot(x[3], x[4]) >= cfg.min_course_speed_mps:
+            fwd = math.cos(x[PSI]) * x[3] + math.sin(x[PSI]) * x[4]
+            z2, h2 = h_course_from_velocity(x, np.zeros(2), self.layout)
+            if fwd < 0:
+                z2 = z2 - math.pi  # reversing: the velocity points behind the heading
+            zs.append(z2)
+            hs.append(h2)
+            vs.append(var)
+        self._heading_update("magnetometer", heading_rad, zs, hs, vs)
+
+    # ---------------------------------------------------------------- output
+    def sigma_en_m(self) -> np.ndarray:
+        return np.sqrt(np.array([self.p[0, 0], self.p[1, 1]]))
+
+    def dead_reckoning(self) -> bool:
+        return self.t_s - self.last_gps_s > self.cfg.dead_reckoning_after_s

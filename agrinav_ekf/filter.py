@@ -1,0 +1,361 @@
+"""Batch EKF over a whole measurement stream.
+
+The process model is linear in p, v and delta between measurement epochs and psi enters
+only through ``Rz(psi)`` on the input, so the IMU samples between two epochs are summed
+once for the whole run with cumulative sums (:func:`~agrinav_ekf.model.cumulative_inputs`)
+and each predict is one closed-form segment step. Only the per-measurement update is a
+Python loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agrinav.errors import EstimationError
+from agrinav.stream import MeasurementStream
+from agrinav.trajectory import Trajectory
+from agrinav_ekf.config import EkfConfig
+from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
+from agrinav_ekf.model import ColoredNoise, StateLayout, cumulative_inputs, segment_increments
+
+GPS_POS, GPS_VEL, WHEEL, RADAR, MAG = range(5)
+KIND_NAMES = ("gps_position", "gps_velocity", "wheel", "radar", "magnetometer")
+
+
+def layout_for(stream_receiver, config: EkfConfig) -> StateLayout:
+    """The state layout: 7 + the receiver model's orders, or 7 without colored noise."""
+    return StateLayout(ColoredNoise.of(stream_receiver) if config.colored_noise else None)
+
+
+def mag_slots(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Slot number of each magnetometer time; one heading per slot is used."""
+    return np.floor(np.asarray(t_s) * rate_hz).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class _Events:
+    t_s: np.ndarray
+    kind: np.ndarray
+    row: np.ndarray
+
+
+def _events(stream: MeasurementStream, cfg: EkfConfig, counts: UpdateCounts) -> _Events:
+    """All used measurements as (time, kind, row), sorted by time then kind; unusable
+    rows are counted."""
+    parts = []
+
+    def add(kind: int, t: np.ndarray, keep: np.ndarray, why: str) -> None:
+        bad = int((~keep).sum())
+        if bad:
+            counts.bump("skipped", f"{KIND_NAMES[kind]} {why}", bad)
+        idx = np.flatnonzero(keep)
+        parts.append((t[idx], np.full(idx.size, kind, dtype=np.int8), idx))
+
+    g = stream.gps_pos
+    if g is not None and len(g):
+        fin = np.all(np.isfinite(g.pos_enu_m), axis=1) & np.isfinite(g.t_s)
+        q = np.asarray(g.fix_quality)
+        add(GPS_POS, g.t_s, fin & (q != 0) & (q != 6), "non-finite, no fix or dead-reckoned")
+    v = stream.gps_vel
+    if v is not None and len(v):
+        fin = (np.all(np.isfinite(v.vel_en_mps), axis=1) & np.isfinite(v.speed_mps)
+               & np.isfinite(v.t_s))
+        add(GPS_VEL, v.t_s, fin, "non-finite")
+    for kind, blk, use in ((WHEEL, stream.wheel, cfg.use_wheel),
+                           (RADAR, stream.radar, cfg.use_radar)):
+        if blk is not None and len(blk) and use:
+            keep = np.asarray(blk.valid, dtype=bool) & np.isfinite(blk.speed_mps)
+            add(kind, blk.t_s, keep, "flagged invalid or non-finite")
+    m = stream.mag_heading
+    if m is not None and len(m) and cfg.use_magnetometer:
+        keep = np.asarray(m.valid, dtype=bool) & np.isfinite(m.heading_rad)
+        idx = np.flatnonzero(keep)
+        if int((~keep).sum()):
+            counts.bump("skipped", "magnetometer flagged invalid or non-finite",
+                        int((~keep).sum()))
+        slots = mag_slots(m.t_s[idx], cfg.mag_max_rate_hz)
+        first = np.ones(idx.size, dtype=bool)
+        first[1:] = slots[1:] != slots[:-1]
+        sel = idx[first]
+        parts.append((m.t_s[sel], np.full(sel.size, MAG, dtype=np.int8), sel))
+    if not parts:
+        raise EstimationError("the stream has no usable measurements (GPS, speeds or heading)")
+    t = np.concatenate([p[0] for p in parts]).astype(float)
+    kind = np.concatenate([p[1] for p in parts])
+    row = np.concatenate([p[2] for p in parts])
+    order = np.lexsort((kind, t))
+    return _Events(t[order], kind[order], row[order])
+
+
+@dataclass(frozen=True)
+class _Imu:
+    """IMU inputs held per sample (zero-length when the run has no IMU)."""
+
+    t_s: np.ndarray
+    accel: np.ndarray
+    yaw_rate: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+
+    @staticmethod
+    def of(stream: MeasurementStream, counts: UpdateCounts) -> _Imu:
+        b = stream.imu
+        if b is None or not len(b):
+            z = np.zeros(0)
+            return _Imu(z, np.zeros((0, 3)), z, z, z)
+        fin = (np.isfinite(b.t_s) & np.all(np.isfinite(b.accel_level_mps2), axis=1)
+               & np.isfinite(b.yaw_rate_radps) & np.isfinite(b.roll_rad)
+               & np.isfinite(b.pitch_rad))
+        if not np.all(fin):
+            counts.bump("skipped", "imu non-finite", int((~fin).sum()))
+        return _Imu(b.t_s[fin], b.accel_level_mps2[fin], b.yaw_rate_radps[fin],
+                    b.roll_rad[fin], b.pitch_rad[fin])
+
+    def held(self, t_s: np.ndarray, gap_s: float) -> np.ndarray:
+        """Index of the IMU sample held at each time (-1: none, or older than ``gap_s``)."""
+        if not self.t_s.size:
+            return np.full(np.shape(t_s), -1)
+        i = np.searchsorted(self.t_s, t_s, side="right") - 1
+        ok = (i >= 0) & (t_s - self.t_s[np.maximum(i, 0)] <= gap_s)
+        return np.where(ok, i, -1)
+
+    def attitude(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Roll and pitch held at each time, rad (0 without an IMU)."""
+        if not self.t_s.size:
+            return np.zeros(np.shape(t_s)), np.zeros(np.shape(t_s))
+        i = np.clip(np.searchsorted(self.t_s, t_s, side="right") - 1, 0, None)
+        return self.roll[i], self.pitch[i]
+
+
+def _yaw_integral(imu: _Imu, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Heading integral at the IMU times (for the start-up's course delay)."""
+    if imu.t_s.size < 2:
+        return imu.t_s, np.zeros(imu.t_s.size)
+    dt = np.diff(imu.t_s)
+    rate = np.where(dt <= gap_s, imu.yaw_rate[:-1], 0.0)
+    return imu.t_s, np.concatenate([[0.0], np.cumsum(rate * dt)])
+
+
+def _start(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig,
+           layout: StateLayout) -> tuple[InitialState, int]:
+    """Feed events to :class:`Startup` until a heading is known; returns the initial state
+    and the index of the first event after it."""
+    st = Startup(cfg, stream.vehicle, layout)
+    tw, w = _yaw_integral(imu, cfg.imu_gap_s)
+    roll, pitch = imu.attitude(ev.t_s)
+
+    def turned(t_from: float, t_to: float) -> float:
+        if tw.size < 2:
+            return 0.0
+        return float(np.interp(t_to, tw, w) - np.interp(t_from, tw, w))
+
+    g, v, m = stream.gps_pos, stream.gps_vel, stream.mag_heading
+    for i in range(ev.t_s.size):
+        k, r, t = ev.kind[i], ev.row[i], float(ev.t_s[i])
+        st.attitude(float(roll[i]), float(pitch[i]))
+        init = None
+        if k == GPS_POS:
+            init = st.add_fix(t, g.pos_enu_m[r], float(g.hdop[r]), float(g.vdop[r]))
+        elif k == GPS_VEL:
+            init = st.add_course(t, float(v.course_rad[r]), float(v.speed_mps[r]),
+                                 turned(t - v.delay_s, t))
+        elif k in (WHEEL, RADAR):
+            blk = stream.wheel if k == WHEEL else stream.radar
+            if k == WHEEL or st.speed_mps is None:
+                st.add_speed(float(blk.speed_mps[r]))
+        elif k == MAG:
+            init = st.add_heading(t, float(m.heading_rad[r]))
+        if init is not None:
+            return init, i + 1
+    raise EstimationError(
+        "the EKF could not start: no heading from GPS course (never above "
+        f"{cfg.min_course_speed_mps} m/s), magnetometer or {cfg.init_min_displacement_m} m "
+        "of displacement between fixes")
+
+
+@dataclass(frozen=True)
+class ForwardPass:
+    """What the forward filter produced, at every node (measurement epoch or output time).
+
+    Attributes:
+        node_t_s: (M,) node times, s since t0.
+        x_post, p_post: (M, n), (M, n, n) state after the node's updates (``p_post`` only
+            when kept for smoothing, else None).
+        x_prior: (M, n) state predicted to the node, before its updates (when kept).
+        dt_s, dpsi_rad, dv_mps, dp_m: increments of the segment ending at each node (index
+            0 unused).
+        out_idx: node indices of the output times.
+        out_x, out_sigma_en_m, out_dr: states, sigmas and dead-reckoning flags there.
+        counts: accepted/gated/skipped tallies.
+        init: the initial state.
+    """
+
+    node_t_s: np.ndarray
+    x_post: np.ndarray | None
+    p_post: np.ndarray | None
+    x_prior: np.ndarray | None
+    dt_s: np.ndarray
+    dpsi_rad: np.ndarray
+    dv_mps: np.ndarray
+    dp_m: np.ndarray
+    out_idx: np.ndarray
+    out_x: np.ndarray
+    out_sigma_en_m: np.ndarray
+    out_dr: np.ndarray
+    counts: UpdateCounts
+    init: InitialState
+
+
+def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = False
+                 ) -> tuple[ForwardPass, EkfCore]:
+    """Run the EKF forward over the stream; ``keep`` stores what the RTS pass needs."""
+    cfg = config
+    counts = UpdateCounts()
+    layout = layout_for(stream.receiver, cfg)
+    ev = _events(stream, cfg, counts)
+    imu = _Imu.of(stream, counts)
+    init, first = _start(stream, ev, imu, cfg, layout)
+    if first > 1:
+        counts.bump("skipped", "before start-up", first - 1)
+    ev = _Events(ev.t_s[first:], ev.kind[first:], ev.row[first:])
+    t_init = init.t_s
+    t_end = max(float(ev.t_s[-1]) if ev.t_s.size else t_init,
+                float(imu.t_s[-1]) if imu.t_s.size else t_init)
+    rate = cfg.output_rate_hz
+    k0 = math.ceil(t_init * rate - 1e-9)
+    k1 = math.floor(t_end * rate + 1e-9)
+    out_t = np.arange(k0, k1 + 1) / rate
+    out_t = out_t[(out_t >= t_init) & (out_t <= t_end)]
+    nodes = np.unique(np.concatenate([[t_init], ev.t_s, out_t]))
+
+    # time grid: every node and every IMU sample, from a little before the start (the GPS
+    # course delay looks back) to the end; the IMU input is held over each step
+    delay = stream.gps_vel.delay_s if stream.gps_vel is not None else 0.0
+    t_grid0 = t_init - max(delay, 0.0) - 1.0
+    tin = imu.t_s[(imu.t_s > t_grid0) & (imu.t_s < t_end)]
+    grid = np.unique(np.concatenate([[t_grid0], tin, nodes]))
+    held = imu.held(grid[:-1], cfg.imu_gap_s)
+    ok = held >= 0
+    hi = np.maximum(held, 0)
+    acc = np.where(ok[:, None], imu.accel[hi] if imu.t_s.size else 0.0, 0.0)
+    yaw = np.where(ok, imu.yaw_rate[hi] if imu.t_s.size else 0.0, 0.0)
+    w, a, pa = cumulative_inputs(np.diff(grid), acc, yaw)
+    ni = np.searchsorted(grid, nodes)
+    m = nodes.size
+    seg = segment_increments(w, a, pa, grid, ni[:-1], ni[1:])
+    dt_s = np.concatenate([[0.0], seg.t_s])
+    dpsi = np.concatenate([[0.0], seg.dpsi_rad])
+    dv = np.vstack([np.zeros((1, 3)), seg.dv_mps])
+    dp = np.vstack([np.zeros((1, 3)), seg.dp_m])
+
+    # per-event auxiliaries, vectorized: node index, attitude, GPS delay increments
+    ev_node = np.searchsorted(nodes, ev.t_s)
+    roll, pitch = imu.attitude(ev.t_s)
+    delay_dv = np.zeros((ev.t_s.size, 2))
+    delay_dpsi = np.zeros(ev.t_s.size)
+    isv = np.flatnonzero(ev.kind == GPS_VEL)
+    if isv.size and delay > 0:
+        te = ev.t_s[isv]
+        tb = np.maximum(te - delay, grid[0])
+        we, wb = np.interp(te, grid, w), np.interp(tb, grid, w)
+        dax = np.interp(te, grid, a[:, 0]) - np.interp(tb, grid, a[:, 0])
+        day = np.interp(te, grid, a[:, 1]) - np.interp(tb, grid, a[:, 1])
+        c, s = np.cos(we), np.sin(we)
+        delay_dv[isv, 0] = c * dax + s * day
+        delay_dv[isv, 1] = -s * dax + c * day
+        delay_dpsi[isv] = we - wb
+
+    core = EkfCore(cfg, layout, stream.vehicle, init)
+    core.counts = counts
+    n = layout.n
+    is_out = np.zeros(m, dtype=bool)
+    out_idx = np.searchsorted(nodes, out_t)
+    is_out[out_idx] = True
+    out_x = np.zeros((out_idx.size, n))
+    out_sig = np.zeros((out_idx.size, 2))
+    out_dr = np.zeros(out_idx.size, dtype=bool)
+    x_post = np.zeros((m, n)) if keep else None
+    x_prior = np.zeros((m, n)) if keep else None
+    p_post = np.zeros((m, n, n)) if keep else None
+
+    g, v, wh, ra, mg = stream.gps_pos, stream.gps_vel, stream.wheel, stream.radar, \
+        stream.mag_heading
+    kinds = ev.kind.tolist()
+    rows = ev.row.tolist()
+    ev_node_l = ev_node.tolist()
+    roll_l, pitch_l = roll.tolist(), pitch.tolist()
+    ne = len(kinds)
+    e = 0
+    o = 0
+    for j in range(m):  # per node: one closed-form predict, then that node's updates
+        if j:
+            core.predict(dt_s[j], dpsi[j], dv[j], dp[j])
+            core.t_s = float(nodes[j])
+        if keep:
+            x_prior[j] = core.x
+        while e < ne and ev_node_l[e] == j:
+            k, r = kinds[e], rows[e]
+            if k == GPS_POS:
+                core.gps_position(g.pos_enu_m[r], float(g.hdop[r]), float(g.vdop[r]),
+                                  float(g.age_s[r]), roll_l[e], pitch_l[e])
+            elif k == WHEEL:
+                core.speed(float(wh.speed_mps[r]), False, roll_l[e], pitch_l[e])
+            elif k == RADAR:
+                core.speed(float(ra.speed_mps[r]), True, roll_l[e], pitch_l[e])
+            elif k == GPS_VEL:
+                core.gps_velocity(v.vel_en_mps[r], float(v.speed_mps[r]),
+                                  float(v.course_rad[r]), delay_dv[e], float(delay_dpsi[e]))
+            else:
+                core.magnetometer(float(mg.heading_rad[r]))
+            e += 1
+        if keep:
+            x_post[j] = core.x
+            p_post[j] = core.p
+        if is_out[j]:
+            out_x[o] = core.x
+            out_sig[o] = core.sigma_en_m()
+            out_dr[o] = core.dead_reckoning()
+            o += 1
+    fp = ForwardPass(nodes, x_post, p_post, x_prior, dt_s, dpsi, dv, dp, out_idx, out_x,
+                     out_sig, out_dr, counts, init)
+    return fp, core
+
+
+def trajectory_of(name: str, stream: MeasurementStream, t_s: np.ndarray, x: np.ndarray,
+                  sigma_en_m: np.ndarray, dead_reckoning: np.ndarray) -> Trajectory:
+    """A :class:`Trajectory` from states (K, n) at times (K,)."""
+    psi = (x[:, 6] + np.pi) % (2.0 * np.pi) - np.pi
+    return Trajectory(name, stream.t0_ns, stream.crs, np.asarray(t_s, dtype=float),
+                      x[:, 0:3].copy(), x[:, 3:6].copy(), psi, sigma_en_m,
+                      None, dead_reckoning)
+
+
+class EkfBackend:
+    """The paper's EKF as a batch estimator (``agrinav.backend.BatchEstimator``).
+
+    Args:
+        smooth: add a Rauch-Tung-Striebel backward pass (``ekf-smooth``).
+        config: tuning (default: the paper's values).
+    """
+
+    def __init__(self, smooth: bool = False, config: EkfConfig | None = None) -> None:
+        self.smooth = smooth
+        self.config = config or EkfConfig()
+        self.name = "ekf-smooth" if smooth else "ekf"
+        self.last_counts: UpdateCounts | None = None
+
+    def run(self, stream: MeasurementStream) -> Trajectory:
+        """Estimate the whole run; output at ``config.output_rate_hz``."""
+        fp, core = forward_pass(stream, self.config, keep=self.smooth)
+        self.last_counts = fp.counts
+        if not self.smooth:
+            return trajectory_of(self.name, stream, fp.node_t_s[fp.out_idx], fp.out_x,
+                                 fp.out_sigma_en_m, fp.out_dr)
+        from agrinav_ekf.smoother import rts_smooth
+
+        xs, sig = rts_smooth(fp, core)
+        return trajectory_of(self.name, stream, fp.node_t_s[fp.out_idx], xs[fp.out_idx],
+                             sig[fp.out_idx], fp.out_dr)

@@ -1,0 +1,364 @@
+"""The paper's state-space model (Section V.E), as pure functions on numpy arrays.
+
+State, eq. (11): ``x = [p_E, p_N, p_U, v_E, v_N, v_U, psi, delta_x(n_x), delta_y(n_y)]``
+(13 states for the paper's third-order receiver; 7 without the colored-noise states).
+Input, eq. (12): ``u = [Rz(psi) a_level, omega_z]``. Dynamics, eq. (14):
+``p' = v, v' = Rz(psi) a_level, psi' = omega_z, delta' = A delta + B w``.
+
+Measurement functions, eq. (15), each returning the predicted measurement and its Jacobian:
+
+- GPS position: ``p + R(phi, theta, psi) r_GPS + [C_x delta_x, C_y delta_y, 0]``. The
+  antenna lever arm of eq. (3) is part of h (not subtracted from z with a guessed heading),
+  so the heading uncertainty enters the Jacobian.
+- GPS velocity, eq. (4)-(5): the horizontal velocity ``delay_s`` ago (the receiver's delay),
+  ``v_h - Rz(psi) D`` where ``D`` is the IMU's velocity increment over the delay in the
+  current heading frame.
+- Wheel and radar, eq. (6)-(7): the paper compares ``R [v_s, 0, 0]^T`` with ``v``; with its
+  isotropic R that is the same information as comparing ``[v_s, 0, 0]`` with ``R^T v``,
+  which is what is done here, so that the dependence on psi is linearized too.
+- GPS course and magnetometer heading: ``psi`` (minus the yaw turned during the course
+  delay; plus pi when reversing) and eq. (15)'s ``atan2(v_y, v_x)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agrinav.config import ReceiverModel
+
+P_SL = slice(0, 3)
+V_SL = slice(3, 6)
+PSI = 6
+NAV = 7
+
+# d Rz(psi) / d psi = Rz(psi) @ _GEN (3x3 generator of rotations about z)
+_GEN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class ColoredNoise:
+    """The receiver's colored position error per horizontal axis (eq. 1-2).
+
+    Attributes:
+        a_x, b_x, c_x: East axis A (1/s), B (state units / sqrt(s)), C (m per state unit).
+        a_y, b_y, c_y: North axis, the same.
+    """
+
+    a_x: np.ndarray
+    b_x: np.ndarray
+    c_x: np.ndarray
+    a_y: np.ndarray
+    b_y: np.ndarray
+    c_y: np.ndarray
+
+    @staticmethod
+    def of(receiver: ReceiverModel) -> ColoredNoise:
+        return ColoredNoise(receiver.x.A, receiver.x.B, receiver.x.C,
+                            receiver.y.A, receiver.y.B, receiver.y.C)
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each part of the state sits; ``colored`` None means the white-noise filter."""
+
+    colored: ColoredNoise | None
+
+    @property
+    def n_dx(self) -> int:
+        return 0 if self.colored is None else int(self.colored.a_x.shape[0])
+
+    @property
+    def n_dy(self) -> int:
+        return 0 if self.colored is None else int(self.colored.a_y.shape[0])
+
+    @property
+    def n(self) -> int:
+        return NAV + self.n_dx + self.n_dy
+
+    @property
+    def dx(self) -> slice:
+        return slice(NAV, NAV + self.n_dx)
+
+    @property
+    def dy(self) -> slice:
+        return slice(NAV + self.n_dx, self.n)
+
+
+# ----------------------------------------------------------------------------- process
+
+
+def cumulative_inputs(dt_s: np.ndarray, accel_level_mps2: np.ndarray,
+                      yaw_rate_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Running integrals of the input over a time grid (eq. 16's Euler steps, vectorized).
+
+    Step k lasts ``dt_s[k]`` with the input held (zero-order hold). With
+    ``W_k = sum_{j<k} omega_j dt_j`` (heading turned since the grid start):
+
+    - ``W`` (K+1,): heading integral, rad;
+    - ``A`` (K+1, 3): ``sum_{j<k} Rz(W_j) a_j dt_j``, the velocity change in the frame of the
+      start heading, m/s;
+    - ``PA`` (K+1, 3): ``sum_{j<k} dt_j A_j``, its integral, m.
+
+    Args:
+        dt_s: (K,) step lengths, s.
+        accel_level_mps2: (K, 3) level-frame acceleration held over each step, m/s^2.
+        yaw_rate_radps: (K,) heading rate held over each step, rad/s.
+    """
+    k = dt_s.shape[0]
+    w = np.zeros(k + 1)
+    np.cumsum(yaw_rate_radps * dt_s, out=w[1:])
+    c, s = np.cos(w[:-1]), np.sin(w[:-1])
+    ax, ay = accel_level_mps2[:, 0], accel_level_mps2[:, 1]
+    inc = np.empty((k, 3))
+    inc[:, 0] = (c * ax - s * ay) * dt_s
+    inc[:, 1] = (s * ax + c * ay) * dt_s
+    inc[:, 2] = accel_level_mps2[:, 2] * dt_s
+    a = np.zeros((k + 1, 3))
+    np.cumsum(inc, axis=0, out=a[1:])
+    pa = np.zeros((k + 1, 3))
+    np.cumsum(a[:-1] * dt_s[:, None], axis=0, out=pa[1:])
+    return w, a, pa
+
+
+@dataclass(frozen=True)
+class Increments:
+    """What the IMU input does over predict segments (arrays over M segments, or scalars).
+
+    Attributes:
+        t_s: segment length T, s.
+        dpsi_rad: heading turned, rad.
+        dv_mps: (M, 3) velocity change in the frame of the segment's start heading, m/s.
+        dp_m: (M, 3) position change from the input alone (beyond ``v T``), same frame, m.
+    """
+
+    t_s: np.ndarray
+    dpsi_rad: np.ndarray
+    dv_mps: np.ndarray
+    dp_m: np.ndarray
+
+
+def segment_increments(w: np.ndarray, a: np.ndarray, pa: np.ndarray, t_s: np.ndarray,
+                       start: np.ndarray, end: np.ndarray) -> Increments:
+    """Increments of the segments ``[start, end)`` of a grid (indices into ``w``, ``a``,
+    ``pa`` from :func:`cumulative_inputs`; ``t_s`` the grid times, s)."""
+    ws = w[start]
+    c, s = np.cos(ws), np.sin(ws)
+    da = a[end] - a[start]
+    tt = t_s[end] - t_s[start]
+    dpa = pa[end] - pa[start] - a[start] * tt[:, None]
+    dv = np.empty_like(da)
+    dp = np.empty_like(da)
+    # rotate by -W_start into the segment's own heading frame
+    dv[:, 0] = c * da[:, 0] + s * da[:, 1]
+    dv[:, 1] = -s * da[:, 0] + c * da[:, 1]
+    dv[:, 2] = da[:, 2]
+    dp[:, 0] = c * dpa[:, 0] + s * dpa[:, 1]
+    dp[:, 1] = -s * dpa[:, 0] + c * dpa[:, 1]
+    dp[:, 2] = dpa[:, 2]
+    return Increments(tt, w[end] - ws, dv, dp)
+
+
+def predict_mean(x: np.ndarray, t_s: float, dpsi_rad: float, dv_mps: np.ndarray,
+                 dp_m: np.ndarray, phi_dx: np.ndarray | None, phi_dy: np.ndarray | None,
+                 layout: StateLayout) -> np.ndarray:
+    """Propagate the state over one segment (eq. 16 summed over its IMU steps).
+
+    ``psi_e = psi + dpsi``, ``v_e = v + Rz(psi) dv``, ``p_e = p + v T + Rz(psi) dp`` and the
+    colored states by their transition ``phi_dx``, ``phi_dy``.
+    """
+    c, s = np.cos(x[PSI]), np.sin(x[PSI])
+    out = x.copy()
+    out[0] += x[3] * t_s + c * dp_m[0] - s * dp_m[1]
+    out[1] += x[4] * t_s + s * dp_m[0] + c * dp_m[1]
+    out[2] += x[5] * t_s + dp_m[2]
+    out[3] += c * dv_mps[0] - s * dv_mps[1]
+    out[4] += s * dv_mps[0] + c * dv_mps[1]
+    out[5] += dv_mps[2]
+    out[PSI] += dpsi_rad
+    if layout.colored is not None:
+        out[layout.dx] = phi_dx @ x[layout.dx]
+        out[layout.dy] = phi_dy @ x[layout.dy]
+    return out
+
+
+def transition(x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray,
+               phi_dx: np.ndarray | None, phi_dy: np.ndarray | None,
+               layout: StateLayout) -> np.ndarray:
+    """Jacobian of :func:`predict_mean` with respect to the start state (the product of
+    eq. (16)'s per-step Jacobians ``I + dt df/dx``)."""
+    n = layout.n
+    f = np.eye(n)
+    f[0, 3] = f[1, 4] = f[2, 5] = t_s
+    c, s = np.cos(x[PSI]), np.sin(x[PSI])
+    # d/dpsi of Rz(psi) d = Rz(psi) @ GEN @ d = [-s dx - c dy, c dx - s dy]
+    f[0, PSI] = -s * dp_m[0] - c * dp_m[1]
+    f[1, PSI] = c * dp_m[0] - s * dp_m[1]
+    f[3, PSI] = -s * dv_mps[0] - c * dv_mps[1]
+    f[4, PSI] = c * dv_mps[0] - s * dv_mps[1]
+    if layout.colored is not None:
+        f[layout.dx, layout.dx] = phi_dx
+        f[layout.dy, layout.dy] = phi_dy
+    return f
+
+
+def process_noise(f: np.ndarray, t_s: float, q_pos: np.ndarray, q_vel: np.ndarray,
+                  q_psi: float, qd_dx: np.ndarray | None, qd_dy: np.ndarray | None,
+                  layout: StateLayout) -> np.ndarray:
+    """Process noise accumulated over one segment of length ``t_s`` (s).
+
+    ``q_pos``, ``q_vel`` (3,) and ``q_psi`` are Table I's variances per second. White noise
+    on p, v and psi enters at every IMU step and is carried to the segment's end by the
+    remaining transition; integrated over the segment this gives ``q_p T + q_v T^3/3`` on p,
+    ``q_v T^2/2`` between p and v, ``q_v T`` on v. Heading noise injected a fraction f of
+    the segment before its end moves v by ``f b`` and p by ``f^2 c`` (b, c: the segment's
+    ``dv/dpsi`` and ``dp/dpsi`` columns of ``f``; exact for a constant input), giving the
+    factors 1/3, 1/4, 1/5, 1/2 below. The colored block's Qd comes from the receiver model.
+    """
+    q = np.zeros_like(f)
+    t2 = t_s * t_s
+    for i in range(3):  # three axes: small scalar work, cheaper than array building
+        q[i, i] = q_pos[i] * t_s + q_vel[i] * t2 * t_s / 3.0
+        q[i, 3 + i] = q[3 + i, i] = q_vel[i] * t2 / 2.0
+        q[3 + i, 3 + i] = q_vel[i] * t_s
+    b = f[V_SL, PSI]
+    c = f[P_SL, PSI]
+    qt = q_psi * t_s
+    q[P_SL, P_SL] += (qt / 5.0) * np.outer(c, c)
+    pv = (qt / 4.0) * np.outer(c, b)
+    q[P_SL, V_SL] += pv
+    q[V_SL, P_SL] += pv.T
+    q[V_SL, V_SL] += (qt / 3.0) * np.outer(b, b)
+    q[P_SL, PSI] = q[PSI, P_SL] = (qt / 3.0) * c
+    q[V_SL, PSI] = q[PSI, V_SL] = (qt / 2.0) * b
+    q[PSI, PSI] = qt
+    if layout.colored is not None:
+        q[layout.dx, layout.dx] = qd_dx
+        q[layout.dy, layout.dy] = qd_dy
+    return q
+
+
+class ColoredDiscretizer:
+    """Transition and Qd of the colored-noise blocks over a segment length, cached (the
+    segment lengths of a run take few distinct values).
+
+    Euler (eq. 16): ``Phi = I + A T``, ``Qd = B B^T T``; exact: ``AxisNoiseModel.discretize``.
+    """
+
+    def __init__(self, colored: ColoredNoise | None, exact: bool) -> None:
+        self.colored = colored
+        self.exact = exact
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def __call__(self, t_s: float) -> tuple[np.ndarray | None, np.ndarray | None,
+                                            np.ndarray | None, np.ndarray | None]:
+        if self.colored is None:
+            return None, None, None, None
+        key = int(round(t_s * 1e7))  # 0.1 us buckets
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._compute(key * 1e-7)
+            if len(self._cache) < 4096:
+                self._cache[key] = hit
+        return hit
+
+    def _compute(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        from agrinav.config import AxisNoiseModel
+
+        m = self.colored
+        out = []
+        for a, b in ((m.a_x, m.b_x), (m.a_y, m.b_y)):
+            if self.exact:
+                out.extend(AxisNoiseModel(a, b, np.zeros(a.shape[0])).discretize(t_s))
+            else:
+                out.extend((np.eye(a.shape[0]) + a * t_s, np.outer(b, b) * t_s))
+        return out[0], out[2], out[1], out[3]
+
+
+# -------------------------------------------------------------------------- measurements
+
+
+def _rp(roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """``Ry(pitch) Rx(roll)``: tractor axes to the level heading frame."""
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    return np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
+
+
+def _rz(psi_rad: float) -> np.ndarray:
+    c, s = np.cos(psi_rad), np.sin(psi_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def h_gps_position(x: np.ndarray, lever_arm_m: np.ndarray, roll_rad: float, pitch_rad: float,
+                   layout: StateLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted antenna position (3,) in the global frame, m, and its Jacobian (3, n).
+
+    Eq. (3) inverted (``p + R r_GPS``) plus the colored error ``C delta`` (eq. 2, 15).
+    """
+    r_level = _rp(roll_rad, pitch_rad) @ lever_arm_m
+    rz = _rz(x[PSI])
+    z = x[P_SL] + rz @ r_level
+    h = np.zeros((3, layout.n))
+    h[0, 0] = h[1, 1] = h[2, 2] = 1.0
+    h[:, PSI] = rz @ (_GEN @ r_level)
+    if layout.colored is not None:
+        m = layout.colored
+        z[0] += m.c_x @ x[layout.dx]
+        z[1] += m.c_y @ x[layout.dy]
+        h[0, layout.dx] = m.c_x
+        h[1, layout.dy] = m.c_y
+    return z, h
+
+
+def h_gps_velocity(x: np.ndarray, delay_dv_mps: np.ndarray, layout: StateLayout
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted GPS horizontal velocity (2,), m/s, and Jacobian (2, n), eq. (4)-(5).
+
+    ``delay_dv_mps`` (2,): the velocity change over the receiver's delay in the current
+    heading frame; the GPS reports ``v_h - Rz(psi) delay_dv``.
+    """
+    c, s = np.cos(x[PSI]), np.sin(x[PSI])
+    dx, dy = delay_dv_mps[0], delay_dv_mps[1]
+    z = np.array([x[3] - (c * dx - s * dy), x[4] - (s * dx + c * dy)])
+    h = np.zeros((2, layout.n))
+    h[0, 3] = h[1, 4] = 1.0
+    h[0, PSI] = s * dx + c * dy
+    h[1, PSI] = -(c * dx - s * dy)
+    return z, h
+
+
+def h_forward_speed(x: np.ndarray, roll_rad: float, pitch_rad: float, layout: StateLayout
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity in tractor axes ``R^T v`` (3,), m/s, and Jacobian (3, n): compared with a
+    wheel or radar reading ``[v_s, 0, 0]`` (eq. 6-7, see the module note)."""
+    rp_t = _rp(roll_rad, pitch_rad).T
+    rz = _rz(x[PSI])
+    v = x[V_SL]
+    z = rp_t @ (rz.T @ v)
+    h = np.zeros((3, layout.n))
+    h[:, V_SL] = rp_t @ rz.T
+    # d(Rz^T)/dpsi = (Rz GEN)^T = GEN^T Rz^T
+    h[:, PSI] = rp_t @ (_GEN.T @ (rz.T @ v))
+    return z, h
+
+
+def h_heading(x: np.ndarray, offset_rad: float, layout: StateLayout
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted heading ``psi + offset`` (1,), rad, and Jacobian (1, n) (eq. 15's x7 rows;
+    ``offset`` is minus the yaw turned during a course delay, plus pi when reversing)."""
+    h = np.zeros((1, layout.n))
+    h[0, PSI] = 1.0
+    return np.array([x[PSI] + offset_rad]), h
+
+
+def h_course_from_velocity(x: np.ndarray, delay_dv_mps: np.ndarray, layout: StateLayout
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (15)'s ``atan2(v_y, v_x)`` (1,), rad, of the velocity ``delay`` ago, and its
+    Jacobian (1, n). Only meaningful above a minimum speed."""
+    vel, hv = h_gps_velocity(x, delay_dv_mps, layout)
+    vx, vy = vel
+    q = vx * vx + vy * vy
+    j = np.array([-vy / q, vx / q])
+    return np.array([np.arctan2(vy, vx)]), (j @ hv)[None, :]

@@ -1,0 +1,209 @@
+"""Streaming EKF: one measurement at a time, an estimate at each output time.
+
+The same model functions as the batch pass: each record advances the held IMU input to its
+time with :func:`~agrinav_ekf.model.cumulative_inputs` / ``segment_increments`` over one
+step and runs :class:`~agrinav_ekf.core.EkfCore`'s updates. An estimate for output time
+``t_k`` (a multiple of ``1 / output_rate_hz``) is returned by the first push of a record
+later than ``t_k``, so it holds everything measured up to ``t_k``, as in batch mode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from agrinav.backend import StreamSetup
+from agrinav.stream import (
+    GpsPositionRecord,
+    GpsVelocityRecord,
+    HeadingRecord,
+    ImuRecord,
+    Measurement,
+    SpeedRecord,
+    SpeedSource,
+)
+from agrinav.trajectory import Estimate
+from agrinav_ekf.config import EkfConfig
+from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
+from agrinav_ekf.filter import layout_for
+from agrinav_ekf.model import cumulative_inputs, segment_increments
+
+_I0 = np.array([0])
+_I1 = np.array([1])
+
+
+class EkfStreaming:
+    """The paper's EKF as a streaming estimator (``agrinav.backend.StreamingEstimator``).
+
+    Args:
+        setup: time origin, CRS, vehicle geometry and receiver model.
+        config: tuning (default: the paper's values).
+    """
+
+    name = "ekf"
+
+    def __init__(self, setup: StreamSetup, config: EkfConfig | None = None) -> None:
+        self.setup = setup
+        self.cfg = config or EkfConfig()
+        self.layout = layout_for(setup.receiver, self.cfg)
+        self.startup = Startup(self.cfg, setup.vehicle, self.layout)
+        self.core: EkfCore | None = None
+        self.counts = UpdateCounts()
+        self._t: float | None = None
+        self._imu: ImuRecord | None = None
+        self._w = 0.0
+        self._a = np.zeros(3)
+        self._hist: deque[tuple[float, float, float, float]] = deque()
+        self._next_out = math.inf
+        self._latest: Estimate | None = None
+        self._mag_slot: int | None = None
+
+    # -------------------------------------------------------------- input integration
+    def _advance(self, t_s: float) -> None:
+        """Integrate the held IMU input from the last record's time to ``t_s``."""
+        if self._t is None:
+            self._t = t_s
+            self._hist.append((t_s, self._w, self._a[0], self._a[1]))
+            return
+        dt = t_s - self._t
+        if dt <= 0.0:
+            return
+        imu = self._imu
+        if imu is not None and self._t - imu.t_s <= self.cfg.imu_gap_s:
+            acc = np.asarray(imu.accel_level_mps2, dtype=float)[None, :]
+            yaw = np.array([imu.yaw_rate_radps])
+        else:
+            acc, yaw = np.zeros((1, 3)), np.zeros(1)
+        dts = np.array([dt])
+        w, a, pa = cumulative_inputs(dts, acc, yaw)
+        if self.core is not None:
+            inc = segment_increments(w, a, pa, np.array([0.0, dt]), _I0, _I1)
+            self.core.predict(dt, float(inc.dpsi_rad[0]), inc.dv_mps[0], inc.dp_m[0])
+            self.core.t_s = t_s
+        c, s = math.cos(self._w), math.sin(self._w)
+        self._a[0] += c * a[1, 0] - s * a[1, 1]
+        self._a[1] += s * a[1, 0] + c * a[1, 1]
+        self._a[2] += a[1, 2]
+        self._w += float(w[1])
+        self._t = t_s
+        self._hist.append((t_s, self._w, self._a[0], self._a[1]))
+        keep_s = max(self.setup.receiver.course_delay_s, 5.0) + 2.0
+        while len(self._hist) > 2 and self._hist[1][0] < t_s - keep_s:
+            self._hist.popleft()
+
+    def _delay_increments(self, t_s: float, delay_s: float) -> tuple[np.ndarray, float]:
+        """The IMU's velocity change (current heading frame, m/s) and yaw (rad) over
+        ``[t - delay, t]``."""
+        if delay_s <= 0 or len(self._hist) < 2:
+            return np.zeros(2), 0.0
+        h = np.array(self._hist)
+        tb = max(t_s - delay_s, h[0, 0])
+        we, wb = float(np.interp(t_s, h[:, 0], h[:, 1])), float(np.interp(tb, h[:, 0], h[:, 1]))
+        dax = float(np.interp(t_s, h[:, 0], h[:, 2]) - np.interp(tb, h[:, 0], h[:, 2]))
+        day = float(np.interp(t_s, h[:, 0], h[:, 3]) - np.interp(tb, h[:, 0], h[:, 3]))
+        c, s = math.cos(we), math.sin(we)
+        return np.array([c * dax + s * day, -s * dax + c * day]), we - wb
+
+    # -------------------------------------------------------------- estimates
+    def _emit(self) -> Estimate:
+        core = self.core
+        x = core.x  # type: ignore[union-attr]
+        est = Estimate(core.t_s, x[0:3].copy(), x[3:6].copy(),  # type: ignore[union-attr]
+                       float(x[6]), core.sigma_en_m(),  # type: ignore[union-attr]
+                       core.dead_reckoning())  # type: ignore[union-attr]
+        self._latest = est
+        return est
+
+    def _started(self, init: InitialState) -> None:
+        self.core = EkfCore(self.cfg, self.layout, self.setup.vehicle, init)
+        self.core.counts = self.counts
+        rate = self.cfg.output_rate_hz
+        self._next_out = math.ceil(init.t_s * rate - 1e-9) / rate
+
+    def latest(self) -> Estimate | None:
+        """The newest estimate so far."""
+        return self._latest
+
+    def push(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (time order); returns an estimate when an output time was
+        passed (the newest one if several were)."""
+        m = measurement
+        t = float(m.t_s)
+        if not math.isfinite(t) or (self._t is not None and t < self._t):
+            self.counts.bump("skipped", "time going backwards or not finite")
+            return None
+        est = None
+        if self.core is not None:
+            step = 1.0 / self.cfg.output_rate_hz
+            while self._next_out < t:
+                self._advance(self._next_out)
+                est = self._emit()
+                self._next_out = round((self._next_out + step) * self.cfg.output_rate_hz) \
+                    / self.cfg.output_rate_hz
+        self._advance(t)
+        self._handle(m, t)
+        return est
+
+    def _handle(self, m: Measurement, t: float) -> None:
+        core, st = self.core, self.startup
+        imu = self._imu
+        roll = imu.roll_rad if imu is not None else 0.0
+        pitch = imu.pitch_rad if imu is not None else 0.0
+        if isinstance(m, ImuRecord):
+            if not (np.all(np.isfinite(m.accel_level_mps2)) and math.isfinite(m.yaw_rate_radps)
+                    and math.isfinite(m.roll_rad) and math.isfinite(m.pitch_rad)):
+                self.counts.bump("skipped", "imu non-finite")
+                return
+            self._imu = m
+            st.attitude(m.roll_rad, m.pitch_rad)
+            return
+        init = None
+        if isinstance(m, GpsPositionRecord):
+            if not np.all(np.isfinite(m.pos_enu_m)) or m.fix_quality in (0, 6):
+                self.counts.bump("skipped", "gps_position non-finite, no fix or dead-reckoned")
+                return
+            if core is None:
+                init = st.add_fix(t, m.pos_enu_m, m.hdop, m.vdop)
+            else:
+                core.gps_position(m.pos_enu_m, m.hdop, m.vdop, m.age_s, roll, pitch)
+        elif isinstance(m, GpsVelocityRecord):
+            if not (np.all(np.isfinite(m.vel_en_mps)) and math.isfinite(m.speed_mps)):
+                self.counts.bump("skipped", "gps_velocity non-finite")
+                return
+            ddv, ddpsi = self._delay_increments(t, m.delay_s)
+            if core is None:
+                init = st.add_course(t, m.course_rad, m.speed_mps, ddpsi)
+            else:
+                core.gps_velocity(m.vel_en_mps, m.speed_mps, m.course_rad, ddv, ddpsi)
+        elif isinstance(m, SpeedRecord):
+            radar = m.source is SpeedSource.RADAR
+            use = self.cfg.use_radar if radar else self.cfg.use_wheel
+            if not use:
+                return
+            if not m.valid or not math.isfinite(m.speed_mps):
+                kind = "radar" if radar else "wheel"
+                self.counts.bump("skipped", f"{kind} flagged invalid or non-finite")
+                return
+            if core is None:
+                if not radar or st.speed_mps is None:
+                    st.add_speed(m.speed_mps)
+            else:
+                core.speed(m.speed_mps, radar, roll, pitch)
+        elif isinstance(m, HeadingRecord):
+            if not self.cfg.use_magnetometer:
+                return
+            if not m.valid or not math.isfinite(m.heading_rad):
+                self.counts.bump("skipped", "magnetometer flagged invalid or non-finite")
+                return
+            slot = math.floor(t * self.cfg.mag_max_rate_hz)
+            if slot == self._mag_slot:
+                return
+            self._mag_slot = slot
+            if core is None:
+                init = st.add_heading(t, m.heading_rad)
+            else:
+                core.magnetometer(m.heading_rad)
+        if init is not None:
+            self._started(init)
