@@ -1,0 +1,83 @@
+"""``agrinav import``: real logs -> a run MCAP (a thin parser over
+:func:`agrinav.importers.run_import.import_run`)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+
+from agrinav.console import EXIT_OK, summary, warn
+from agrinav.errors import InputError
+from agrinav.importers.csv_bundle import AccelUnit, GyroUnit, ImuCsvOptions, TimeBase
+from agrinav.importers.run_import import import_run
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "import",
+        help="import real logs (NMEA, RTKLIB .pos, CSV bundle) into a run MCAP",
+        description="Assemble a run MCAP from a GPS log, an IMU CSV, a speed CSV and an RTK "
+        "reference. Each FILE's format is detected from its content or given as "
+        "nmea:FILE, csv:FILE or rtklib:FILE. Formats: docs/import-formats.md. Skipped "
+        "records are counted on stderr; a missing or unreadable file exits 2 and writes "
+        "nothing.",
+    )
+    p.add_argument("-o", "--output", required=True, metavar="RUN.mcap",
+                   help="run file to write (written whole or not at all)")
+    p.add_argument("--gps", metavar="FILE",
+                   help="cheap receiver: NMEA 0183, RTKLIB .pos or gps.csv")
+    p.add_argument("--imu", metavar="FILE", help="imu.csv (IMU case axes)")
+    p.add_argument("--speed", metavar="FILE", help="speed.csv (wheel_mps, radar_mps)")
+    p.add_argument("--reference", metavar="FILE",
+                   help="RTK reference: RTKLIB .pos, NMEA or gps.csv")
+    p.add_argument("--vehicle", metavar="FILE.json",
+                   help="vehicle JSON: lever arms (m), IMU mounting (rad), wheelbase (m), "
+                   "hitch geometry (default: data/vehicles/default-tractor.json)")
+    p.add_argument("--calibration", metavar="FILE.json",
+                   help="calibration JSON from 'agrinav calibrate', stored in the run")
+    p.add_argument("--imu-accel-unit", choices=[u.value for u in AccelUnit], default=None,
+                   help="unit of bare ax,ay,az columns: g or mps2 (default: mps2, or the "
+                   "unit in the column name)")
+    p.add_argument("--imu-gyro-unit", choices=[u.value for u in GyroUnit], default=None,
+                   help="unit of bare gx,gy,gz columns: degps or radps (default: radps, or "
+                   "the unit in the column name)")
+    p.add_argument("--imu-time", choices=[t.value for t in TimeBase], default="utc",
+                   help="IMU t_s is UNIX seconds in UTC or in GPS time (default: utc)")
+    p.add_argument("--imu-columns", metavar="NAMES", default=None,
+                   help="column map of an imu.csv without header, comma-separated, '-' for "
+                   "unused (default: t_s,ax,ay,az,gx,gy,gz)")
+    p.add_argument("--nmea-date", metavar="YYYY-MM-DD", default=None,
+                   help="UTC date for an NMEA log without RMC or ZDA sentences")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no notes on stderr (skipped counts are still printed)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    date = None
+    if args.nmea_date:
+        try:
+            date = _dt.date.fromisoformat(args.nmea_date)
+        except ValueError:
+            raise InputError(f"--nmea-date: expected YYYY-MM-DD, got '{args.nmea_date}'") from None
+    columns = None
+    if args.imu_columns:
+        columns = tuple(c.strip().lower() for c in args.imu_columns.split(","))
+    options = ImuCsvOptions(
+        accel_unit=AccelUnit(args.imu_accel_unit) if args.imu_accel_unit else None,
+        gyro_unit=GyroUnit(args.imu_gyro_unit) if args.imu_gyro_unit else None,
+        time_base=TimeBase(args.imu_time),
+        columns=columns,
+    )
+    result = import_run(
+        args.output, gps=args.gps, imu=args.imu, speed=args.speed, reference=args.reference,
+        vehicle=args.vehicle, calibration=args.calibration, imu_options=options,
+        nmea_date=date,
+    )
+    for line in result.skipped_lines():
+        warn(line)
+    if not args.quiet:
+        for line in result.note_lines():
+            warn(line)
+    summary(result.summary_line())
+    return EXIT_OK

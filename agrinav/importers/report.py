@@ -1,0 +1,63 @@
+"""Typed reports of what an importer read and skipped, and the time-order rule they share."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FileReport:
+    """What reading one input file gave.
+
+    Attributes:
+        source: the file.
+        kind: its format ("rtklib", "imu-csv", "speed-csv", "gps-csv").
+        lines: lines read (header and comments included).
+        records: records kept (over all topics it fed).
+        skipped: count per reason of lines or records that gave no output.
+        notes: counts of kept records with a caveat, or facts worth a line.
+    """
+
+    source: str
+    kind: str
+    lines: int
+    records: int
+    skipped: Mapping[str, int] = field(default_factory=dict)
+    notes: Mapping[str, int] = field(default_factory=dict)
+
+    @property
+    def total_skipped(self) -> int:
+        return int(sum(self.skipped.values()))
+
+    def summary_lines(self) -> list[str]:
+        """One line per skip reason and note, for stderr."""
+        out = [f"{self.source}: skipped {n}: {reason}"
+               for reason, n in sorted(self.skipped.items())]
+        return out + [f"{self.source}: {n} {note}" for note, n in sorted(self.notes.items())]
+
+
+def bump(counts: dict[str, int], reason: str, n: int = 1) -> None:
+    """Add ``n`` to ``counts[reason]`` (nothing when ``n`` is 0)."""
+    if n:
+        counts[reason] = counts.get(reason, 0) + int(n)
+
+
+def time_order_mask(t_ns: np.ndarray, skipped: dict[str, int], what: str = "") -> np.ndarray:
+    """Rows to keep so that time strictly increases: a row earlier than one before it is
+    "time going backwards", one equal to the latest so far is "duplicated time"; both are
+    counted in ``skipped`` (prefixed by ``what``)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    keep = np.ones(t.shape[0], dtype=bool)
+    if t.shape[0] < 2:
+        return keep
+    running = np.maximum.accumulate(t)
+    back = np.zeros_like(keep)
+    back[1:] = t[1:] < running[:-1]
+    dup = np.zeros_like(keep)
+    dup[1:] = (t[1:] == running[:-1]) & ~back[1:]
+    bump(skipped, f"{what}time going backwards", int(back.sum()))
+    bump(skipped, f"{what}duplicated time", int(dup.sum()))
+    return ~(back | dup)

@@ -1,0 +1,203 @@
+"""Assemble a run MCAP from real logs: GPS, IMU, speeds, reference, vehicle, calibration.
+
+Every input is read and checked before anything is written, and the run is written under a
+temporary name and renamed (:func:`agrinav.runformat.write_run`), so a bad input never leaves
+a partial output. What each reader skipped is counted per (file, reason) in the
+:class:`ImportSummary`, which is also stored in the run (metadata ``agrinav.import``).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agrinav.config import VehicleConfig, load_calibration, load_vehicle
+from agrinav.errors import ConfigError, FormatError, InputError
+from agrinav.importers.csv_bundle import (
+    ImuCsvOptions,
+    read_gps_csv,
+    read_imu_csv,
+    read_speed_csv,
+)
+from agrinav.importers.detect import Source, SourceFormat, parse_source
+from agrinav.importers.nmea import read_nmea
+from agrinav.importers.rtklib import read_rtklib
+from agrinav.runformat import Columns, write_run
+
+IMPORT_METADATA = "agrinav.import"
+CALIBRATION_METADATA = "agrinav.calibration"
+
+
+@dataclass(frozen=True)
+class ImportSummary:
+    """What an import wrote and skipped.
+
+    Attributes:
+        output: the run file written.
+        sources: role (gps, imu, speed, reference) -> ``format:path``.
+        counts: messages written per topic.
+        skipped: records skipped per (source file, reason).
+        notes: counts of kept records with a caveat and other facts, per (source, note).
+        duration_s: time span of the run, s.
+    """
+
+    output: Path
+    sources: Mapping[str, str]
+    counts: Mapping[str, int]
+    skipped: Mapping[tuple[str, str], int] = field(default_factory=dict)
+    notes: Mapping[tuple[str, str], int] = field(default_factory=dict)
+    duration_s: float = 0.0
+
+    @property
+    def total_skipped(self) -> int:
+        return int(sum(self.skipped.values()))
+
+    def summary_line(self) -> str:
+        """The one-line summary the CLI prints."""
+        parts = ", ".join(f"{n} {topic}" for topic, n in self.counts.items() if n)
+        return (f"imported {self.output}: {parts} over {self.duration_s:.1f} s; "
+                f"{self.total_skipped} records skipped")
+
+    def skipped_lines(self) -> list[str]:
+        return [f"{src}: skipped {n}: {reason}"
+                for (src, reason), n in sorted(self.skipped.items())]
+
+    def note_lines(self) -> list[str]:
+        return [f"{src}: {n} {note}" for (src, note), n in sorted(self.notes.items())]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "output": str(self.output),
+            "sources": dict(self.sources),
+            "counts": dict(self.counts),
+            "skipped": [{"source": s, "reason": r, "count": n}
+                        for (s, r), n in sorted(self.skipped.items())],
+            "notes": [{"source": s, "note": r, "count": n}
+                      for (s, r), n in sorted(self.notes.items())],
+            "duration_s": self.duration_s,
+        }
+
+
+def _rename(cols: Columns, topic: str) -> Columns:
+    return Columns(topic, cols.t_ns, cols.data)
+
+
+def _as_source(spec: str | Path | Source) -> Source:
+    return spec if isinstance(spec, Source) else parse_source(spec)
+
+
+def _gnss(src: Source, topic: str, nmea_date: _dt.date | None
+          ) -> tuple[list[Columns], Any]:
+    """Fix (and, for the GPS role, velocity) columns of a GNSS source on ``topic``."""
+    if src.format is SourceFormat.NMEA:
+        fix, vel, rep = read_nmea(src.path, date=nmea_date)
+        fix = _rename(fix, topic)
+    elif src.format is SourceFormat.RTKLIB:
+        fix, vel, rep = read_rtklib(src.path, topic=topic)
+    else:
+        fix, vel, rep = read_gps_csv(src.path, topic=topic)
+    return ([fix, vel] if topic == "/gps/fix" else [fix]), rep
+
+
+def import_run(
+    output: str | Path,
+    *,
+    gps: str | Path | Source | None = None,
+    imu: str | Path | Source | None = None,
+    speed: str | Path | Source | None = None,
+    reference: str | Path | Source | None = None,
+    vehicle: str | Path | VehicleConfig | None = None,
+    calibration: str | Path | None = None,
+    imu_options: ImuCsvOptions | None = None,
+    nmea_date: _dt.date | None = None,
+) -> ImportSummary:
+    """Read the given logs and write one run MCAP.
+
+    Args:
+        output: the run file to write (``.mcap``).
+        gps: the cheap receiver: NMEA, RTKLIB ``.pos`` or ``gps.csv`` (``fmt:FILE`` or
+            detected) -> ``/gps/fix`` and ``/gps/velocity``.
+        imu: ``imu.csv`` -> ``/imu`` (case axes; the vehicle's mounting rotation is
+            applied later, by preprocessing).
+        speed: ``speed.csv`` -> ``/vehicle/wheel_speed`` and ``/vehicle/radar_speed``.
+        reference: RTK reference: RTKLIB ``.pos``, NMEA or CSV -> ``/reference/fix``.
+        vehicle: vehicle JSON file or config (default: the bundled default tractor),
+            stored as metadata ``agrinav.vehicle``.
+        calibration: calibration JSON from ``agrinav calibrate``, stored as metadata
+            ``agrinav.calibration`` ``{"json": ...}``.
+        imu_options: units, time base and column map of the IMU CSV (default: SI, UTC).
+        nmea_date: UTC date for NMEA logs that never send RMC or ZDA.
+
+    Returns:
+        The import summary (also stored in the run as metadata ``agrinav.import``).
+
+    Raises:
+        InputError: no input given, or a file missing or unreadable.
+        FormatError: an input is not in the format it claims, or nothing valid was read.
+        ConfigError: a bad vehicle or calibration JSON, or a format the role cannot take.
+    """
+    roles = {"gps": gps, "imu": imu, "speed": speed, "reference": reference}
+    if all(v is None for v in roles.values()):
+        raise InputError("nothing to import: give at least one of gps, imu, speed, reference")
+    sources = {role: _as_source(spec) for role, spec in roles.items() if spec is not None}
+    for role in ("imu", "speed"):
+        if role in sources and sources[role].format is not SourceFormat.CSV:
+            raise ConfigError(f"{sources[role].path}: the {role} input must be CSV "
+                              f"(got {sources[role].format.value})")
+    veh = vehicle if isinstance(vehicle, VehicleConfig) else load_vehicle(vehicle)
+    metadata: dict[str, dict[str, str]] = {}
+    if calibration is not None:
+        cal = load_calibration(calibration)
+        metadata[CALIBRATION_METADATA] = {"json": json.dumps(cal.to_dict())}
+
+    topics: list[Columns] = []
+    reports = []
+    if "gps" in sources:
+        cols, rep = _gnss(sources["gps"], "/gps/fix", nmea_date)
+        topics += cols
+        reports.append(rep)
+    if "reference" in sources:
+        cols, rep = _gnss(sources["reference"], "/reference/fix", nmea_date)
+        topics += cols
+        reports.append(rep)
+    if "imu" in sources:
+        col, rep = read_imu_csv(sources["imu"].path, imu_options or ImuCsvOptions())
+        topics.append(col)
+        reports.append(rep)
+    if "speed" in sources:
+        cols, rep = read_speed_csv(sources["speed"].path)
+        topics += cols
+        reports.append(rep)
+
+    skipped: dict[tuple[str, str], int] = {}
+    notes: dict[tuple[str, str], int] = {}
+    for rep in reports:
+        for reason, n in rep.skipped.items():
+            skipped[(rep.source, reason)] = n
+        for note, n in rep.notes.items():
+            notes[(rep.source, note)] = n
+        for kind, n in getattr(rep, "ignored_types", {}).items():
+            notes[(rep.source, f"{kind} sentences not used")] = n
+    if vehicle is None:
+        notes[("vehicle", "no vehicle JSON given: the default vehicle is stored")] = 1
+
+    counts: dict[str, int] = {}
+    for c in topics:
+        counts[c.topic] = counts.get(c.topic, 0) + len(c)
+    written = [c for c in topics if len(c)]
+    if not written:
+        names = ", ".join(str(s) for s in sources.values())
+        raise FormatError(f"nothing to import: no valid records in {names}")
+    start = min(int(c.t_ns[0]) for c in written)
+    end = max(int(c.t_ns[-1]) for c in written)
+    summary = ImportSummary(
+        output=Path(output), sources={r: str(s) for r, s in sources.items()}, counts=counts,
+        skipped=skipped, notes=notes, duration_s=(end - start) * 1e-9,
+    )
+    metadata[IMPORT_METADATA] = {"json": json.dumps(summary.to_dict())}
+    write_run(output, written, veh, metadata)
+    return summary
