@@ -1,0 +1,236 @@
+"""Where the NMEA goes: a TCP server that guidance software connects to, and UDP.
+
+- ``tcp://[HOST]:PORT``: a server listening on HOST (127.0.0.1 unless told otherwise;
+  ``0.0.0.0`` opens it to the network). Every connected client gets every sentence. A
+  client that stops reading is dropped once 256 kB are waiting for it, so one stuck
+  client never holds up the others or the estimator.
+- ``udp://HOST:PORT``: each GGA/RMC/VTG set is one datagram to HOST:PORT (broadcast
+  addresses allowed).
+
+The estimator thread hands each block to :meth:`NmeaOutputs.send`, which only queues it;
+the output thread does the socket work and records the input-to-output latency. When no
+estimate has been sent for ``invalid_after_s``, the thread sends a "no fix" set (GGA
+quality 0, RMC status V) once a second, so clients see the loss instead of silence.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import re
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from enum import Enum
+
+from agrinav.errors import InputError
+from agrinav.online.health import Health
+from agrinav.online.nmea_out import GgaQuality, OutputFix, nmea_block
+
+CLIENT_BACKLOG_BYTES = 256 * 1024
+
+
+class OutputKind(Enum):
+    TCP = "tcp"
+    UDP = "udp"
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """One ``--nmea-out`` target."""
+
+    kind: OutputKind
+    host: str
+    port: int
+    text: str
+
+
+_ADDR = re.compile(r"^(?P<scheme>tcp|udp)://(?P<host>\[[^\]]*\]|[^:/]*):(?P<port>\d+)$")
+
+
+def parse_output(text: str) -> OutputSpec:
+    """Parse ``tcp://[HOST]:PORT`` or ``udp://HOST:PORT``.
+
+    Raises:
+        InputError: anything else.
+    """
+    m = _ADDR.match(text)
+    if not m:
+        raise InputError(f"--nmea-out '{text}': expected tcp://[HOST]:PORT or "
+                         "udp://HOST:PORT")
+    kind = OutputKind(m.group("scheme"))
+    host = m.group("host").strip("[]")
+    port = int(m.group("port"))
+    if port > 65535:
+        raise InputError(f"--nmea-out '{text}': port {port} out of range")
+    if kind is OutputKind.UDP and (not host or port == 0):
+        raise InputError(f"--nmea-out '{text}': UDP needs a destination HOST:PORT")
+    return OutputSpec(kind, host or "127.0.0.1", port, text)
+
+
+class _Client:
+    def __init__(self, sock: socket.socket, addr: object) -> None:
+        self.sock = sock
+        self.addr = addr
+        self.pending = b""
+
+
+class NmeaOutputs(threading.Thread):
+    """The output thread: TCP server(s) and UDP sender(s). Listening sockets are bound in
+    the constructor, so a port in use fails before anything starts."""
+
+    def __init__(self, specs: tuple[OutputSpec, ...] | list[OutputSpec], health: Health,
+                 invalid_after_s: float = 2.0) -> None:
+        super().__init__(name="nmea outputs", daemon=True)
+        self.health = health
+        self.invalid_after_s = invalid_after_s
+        self._q: queue.SimpleQueue[tuple[bytes, int] | None] = queue.SimpleQueue()
+        self._servers: list[socket.socket] = []
+        self._udp: list[tuple[socket.socket, tuple[str, int]]] = []
+        self._clients: list[_Client] = []
+        self._stop = threading.Event()
+        self.sent_blocks = 0
+        try:
+            for s in specs:
+                if s.kind is OutputKind.TCP:
+                    self._servers.append(self._listen(s))
+                else:
+                    family = socket.AF_INET6 if ":" in s.host else socket.AF_INET
+                    u = socket.socket(family, socket.SOCK_DGRAM)
+                    u.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+                    u.setblocking(False)
+                    self._udp.append((u, (s.host, s.port)))
+        except BaseException:
+            self._close_all()
+            raise
+
+    @staticmethod
+    def _listen(s: OutputSpec) -> socket.socket:
+        family = socket.AF_INET6 if ":" in s.host else socket.AF_INET
+        srv = socket.socket(family, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            srv.bind((s.host, s.port))
+        except OSError as exc:
+            srv.close()
+            raise InputError(f"--nmea-out {s.text}: cannot listen ({exc.strerror or exc})"
+                             ) from None
+        srv.listen(8)
+        srv.setblocking(False)
+        return srv
+
+    @property
+    def tcp_addresses(self) -> list[tuple[str, int]]:
+        """The (host, port) each TCP server listens on (port 0 resolved)."""
+        return [s.getsockname()[:2] for s in self._servers]
+
+    def send(self, block: bytes, recv_ns: int) -> None:
+        """Queue one NMEA block; ``recv_ns`` is the perf_counter_ns arrival of the input
+        that produced it (latency is measured when the block leaves)."""
+        self._q.put((block, recv_ns))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._q.put(None)
+        if self.is_alive():
+            self.join(timeout=5.0)
+        self._close_all()
+
+    def _close_all(self) -> None:
+        for c in self._clients:
+            with contextlib.suppress(OSError):
+                c.sock.close()
+        for s in self._servers:
+            with contextlib.suppress(OSError):
+                s.close()
+        for u, _ in self._udp:
+            with contextlib.suppress(OSError):
+                u.close()
+        self._clients = []
+
+    def run(self) -> None:
+        last_data = time.monotonic()
+        last_invalid = 0.0
+        while not self._stop.is_set():
+            try:
+                item = self._q.get(timeout=0.02)
+            except queue.Empty:
+                item = ()
+            if item is None:
+                break
+            if item:
+                block, recv_ns = item
+                self._write(block)
+                self.health.add_latency((time.perf_counter_ns() - recv_ns) * 1e-9)
+                self.health.add("outputs")
+                last_data = time.monotonic()
+            self._accept()
+            self._pump()
+            now = time.monotonic()
+            if now - last_data > self.invalid_after_s and now - last_invalid >= 1.0:
+                last_invalid = now
+                self._write(nmea_block(OutputFix(time.time_ns(), 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                 GgaQuality.INVALID)))
+
+    def _accept(self) -> None:
+        if not self._servers:
+            return
+        ready, _, _ = select.select(self._servers, [], [], 0)
+        for srv in ready:
+            try:
+                sock, addr = srv.accept()
+            except OSError:
+                continue
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._clients.append(_Client(sock, addr))
+        self.health.set(output_clients=len(self._clients))
+
+    def _write(self, block: bytes) -> None:
+        for u, addr in self._udp:
+            with contextlib.suppress(OSError):  # no listener / network down: UDP is lossy
+                u.sendto(block, addr)
+        for c in self._clients:
+            c.pending += block
+        self._pump()
+
+    def _pump(self) -> None:
+        keep = []
+        for c in self._clients:
+            alive = True
+            if c.pending:
+                try:
+                    n = c.sock.send(c.pending)
+                    c.pending = c.pending[n:]
+                except BlockingIOError:
+                    pass
+                except OSError:
+                    alive = False
+            if alive and len(c.pending) > CLIENT_BACKLOG_BYTES:
+                alive = False  # a client that stopped reading
+            if alive and not c.pending:
+                alive = self._still_connected(c)
+            if alive:
+                keep.append(c)
+            else:
+                with contextlib.suppress(OSError):
+                    c.sock.close()
+        if len(keep) != len(self._clients):
+            self._clients = keep
+            self.health.set(output_clients=len(keep))
+
+    @staticmethod
+    def _still_connected(c: _Client) -> bool:
+        """A readable socket with nothing to read has been closed by the client (whatever
+        a client sends us is read and ignored)."""
+        try:
+            r, _, _ = select.select([c.sock], [], [], 0)
+            if r:
+                return bool(c.sock.recv(4096))
+        except (BlockingIOError, InterruptedError):
+            return True
+        except OSError:
+            return False
+        return True
