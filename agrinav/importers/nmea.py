@@ -258,7 +258,8 @@ class _Decoder:
             return
         lo, hi = _FIELD_COUNTS[kind]
         if not lo <= len(fields) <= hi:
-            self.skip(f"wrong field count ({kind}: {len(fields)}, expected {lo}-{hi})")
+            want = f"{lo}" if lo == hi else f"{lo}-{hi}"
+            self.skip(f"{kind}: wrong field count (expected {want})")
             return
         try:
             getattr(self, "_" + kind.lower())(fields, f"{addr} line {self.lines}")
