@@ -145,7 +145,8 @@ def _calibration_from_fit(p: np.ndarray, h: np.ndarray, delay_s: float,
 def fit_magnetometer(t_s: np.ndarray, mag_tractor: np.ndarray, roll_rad: np.ndarray,
                      pitch_rad: np.ndarray, gps_t_s: np.ndarray, course_rad: np.ndarray,
                      speed_mps: np.ndarray, *, min_speed_mps: float = 1.0,
-                     max_turn_rate_radps: float = 0.05,
+                     max_turn_rate_radps: float = 0.3,
+                     antenna_lever_arm_m: tuple[float, float, float] | None = None,
                      delay_range_s: tuple[float, float] = (0.0, 4.0),
                      delay_step_s: float = 0.05,
                      inclination_rad: float = DEFAULT_INCLINATION_RAD,
@@ -154,7 +155,9 @@ def fit_magnetometer(t_s: np.ndarray, mag_tractor: np.ndarray, roll_rad: np.ndar
 
     The driver drives an arbitrary path with enough variation in course. Samples where
     the GPS speed exceeds ``min_speed_mps`` and the course turns slower than
-    ``max_turn_rate_radps`` (where the delayed course is a good heading) are fitted to the
+    ``max_turn_rate_radps`` (where the delayed course is a good heading; in a steady turn
+    the antenna's course differs from the heading by ``atan2(w r_x, v - w r_y)``, which is
+    removed when the antenna lever arm r is given) are fitted to the
     linear field model of :func:`_fit_linear`; the GPS course delay is found by scanning
     ``delay_range_s`` (step ``delay_step_s``, refined by a parabola through the best three)
     for the smallest heading residual. Outliers (> max(3 RMS, 5 deg)) are dropped and the
@@ -176,6 +179,7 @@ def fit_magnetometer(t_s: np.ndarray, mag_tractor: np.ndarray, roll_rad: np.ndar
         speed_mps: (M,) GPS speed over ground, m/s (the drive is assumed forward).
         min_speed_mps: slowest speed whose course is used, m/s.
         max_turn_rate_radps: fastest course rate whose samples are used, rad/s.
+        antenna_lever_arm_m: GPS antenna position in the tractor frame, m (eq. 3's r^GPS).
         delay_range_s, delay_step_s: delay scan, s.
         inclination_rad: the Earth field's inclination (down from horizontal), rad.
         max_rate_hz: magnetometer samples are thinned to this rate, Hz.
@@ -209,8 +213,11 @@ def fit_magnetometer(t_s: np.ndarray, mag_tractor: np.ndarray, roll_rad: np.ndar
     if gt.size < 3:
         raise InputError("magnetometer calibration: fewer than 3 finite GPS course reports")
     cu = np.unwrap(crs)
-    rate = np.abs(np.gradient(cu, gt))
-    good = (spd > min_speed_mps) & (rate < max_turn_rate_radps)
+    rate = np.gradient(cu, gt)
+    good = (spd > min_speed_mps) & (np.abs(rate) < max_turn_rate_radps)
+    if antenna_lever_arm_m is not None:
+        rx, ry = float(antenna_lever_arm_m[0]), float(antenna_lever_arm_m[1])
+        cu = cu - np.arctan2(rate * rx, spd - rate * ry)  # antenna course -> heading
     kappa = -float(np.tan(inclination_rad))
     lo, hi = delay_range_s
     delays = np.arange(lo, hi + 0.5 * delay_step_s, delay_step_s)
