@@ -4,7 +4,9 @@ A filter is its discrete coefficients (``b``, ``a``, normalised ``a[0] = 1``). T
 runs :func:`scipy.signal.lfilter` over a whole array; the streaming path keeps the filter's
 state and steps it one sample at a time with the same recursion, so both give the same
 numbers for the same input. The initial state is the steady state for the first input
-(a filter starts "settled" on its first sample, not from zero).
+(a filter starts "settled" on its first sample, not from zero) unless the filter says
+otherwise (``settle=False``: it starts from rest, for inputs such as rates whose first value
+says nothing about their past).
 """
 
 from __future__ import annotations
@@ -17,18 +19,21 @@ from scipy.signal import bilinear, lfilter, lfilter_zi
 
 @dataclass(frozen=True)
 class Iir:
-    """Discrete transfer function ``b(z) / a(z)`` (``a[0] == 1``)."""
+    """Discrete transfer function ``b(z) / a(z)`` (``a[0] == 1``); ``settle``: start in the
+    steady state of the first input (else from rest)."""
 
     b: np.ndarray
     a: np.ndarray
+    settle: bool = True
 
     def run(self, x: np.ndarray) -> np.ndarray:
         """Filter a whole signal (N,) or (N, k) along axis 0, starting settled on x[0]."""
         x = np.asarray(x, dtype=float)
         if x.shape[0] == 0:
             return x.copy()
-        zi = lfilter_zi(self.b, self.a)
-        zi = zi.reshape((-1,) + (1,) * (x.ndim - 1)) * x[0]
+        zi = lfilter_zi(self.b, self.a) if self.settle else np.zeros(len(self.a) - 1)
+        zi = zi.reshape((-1,) + (1,) * (x.ndim - 1)) * (x[0] if self.settle else 1.0)
+        zi = np.broadcast_to(zi, (zi.shape[0],) + x.shape[1:]).copy()
         y, _ = lfilter(self.b, self.a, x, axis=0, zi=zi)
         return y
 
@@ -43,7 +48,7 @@ class IirStepper:
     def __init__(self, f: Iir) -> None:
         self.b = np.asarray(f.b, dtype=float)
         self.a = np.asarray(f.a, dtype=float)
-        self._zi_unit = lfilter_zi(self.b, self.a)
+        self._zi_unit = lfilter_zi(self.b, self.a) if f.settle else np.zeros(len(self.a) - 1)
         self.z: np.ndarray | None = None
 
     def step(self, x: np.ndarray | float) -> np.ndarray:
@@ -78,6 +83,7 @@ def complementary2(omega_radps: float, zeta: float, dt_s: float) -> tuple[Iir, I
 
     The two parts add up to 1 on a consistent angle/rate pair, and a constant rate bias
     leaves no steady-state angle error (the reason for second order rather than first).
+    The rate part starts from rest, so the angle starts at the first reference value.
 
     Returns (reference filter, rate filter); the angle is the sum of their outputs.
     """
@@ -85,4 +91,5 @@ def complementary2(omega_radps: float, zeta: float, dt_s: float) -> tuple[Iir, I
     den = [1.0, 2.0 * zeta * omega_radps, omega_radps**2]
     br, ar = bilinear([2.0 * zeta * omega_radps, omega_radps**2], den, fs)
     bg, ag = bilinear([1.0, 0.0], den, fs)
-    return Iir(np.asarray(br), np.asarray(ar)), Iir(np.asarray(bg), np.asarray(ag))
+    return (Iir(np.asarray(br), np.asarray(ar)),
+            Iir(np.asarray(bg), np.asarray(ag), settle=False))
