@@ -141,8 +141,7 @@ def _hankel(segments: list[np.ndarray], rows: int) -> np.ndarray:
         j = s.shape[0] - 2 * rows + 1
         if j < 1:
             continue
-        idx = np.arange(2 * rows)[:, None] + np.arange(j)[None, :]
-        blocks.append(s[idx])
+        blocks.append(np.lib.stride_tricks.sliding_window_view(s, j)[: 2 * rows])
     if not blocks:
         raise EstimationError(f"identify: no stretch is longer than {2 * rows} samples")
     return np.concatenate(blocks, axis=1)
@@ -203,8 +202,13 @@ def subspace_identify(segments: list[np.ndarray], order: int = DEFAULT_ORDER,
     h = _hankel(segs, i)
     j = h.shape[1]
     h = h / np.sqrt(j)
-    # LQ factorization H = L Q via QR of H^T; only L is needed (Q has orthonormal rows).
-    lo = np.linalg.qr(h.T, mode="r").T
+    # LQ factorization H = L Q; only L is needed (Q has orthonormal rows), and L L^T = H H^T,
+    # so L is the Cholesky factor of the small Gram matrix (far cheaper than a QR of the
+    # long H^T); QR when the Gram matrix is numerically singular.
+    try:
+        lo = np.linalg.cholesky(h @ h.T)
+    except np.linalg.LinAlgError:
+        lo = np.linalg.qr(h.T, mode="r").T
     lam0 = float(np.mean(np.concatenate(segs) ** 2))
     if not np.isfinite(lam0) or lam0 <= 0:
         raise EstimationError("identify: the error series is constant (no variation to model)")
@@ -347,7 +351,17 @@ def model_autocovariance(axis: AxisNoiseModel, lags_s: np.ndarray,
     from scipy.linalg import expm
 
     p = axis.stationary_covariance()
-    out = np.array([axis.C @ expm(axis.A * float(t)) @ p @ axis.C for t in lags_s])
+    lags = np.asarray(lags_s, dtype=float)
+    if lags.size > 2 and np.allclose(np.diff(lags), lags[1] - lags[0]):
+        # uniform lags: one matrix exponential, then powers (n x n, a few hundred steps)
+        step = expm(axis.A * float(lags[1] - lags[0]))
+        v = expm(axis.A * float(lags[0])) @ p @ axis.C
+        out = np.empty(lags.size)
+        for k in range(lags.size):
+            out[k] = axis.C @ v
+            v = step @ v
+    else:
+        out = np.array([axis.C @ expm(axis.A * float(t)) @ p @ axis.C for t in lags])
     out[np.asarray(lags_s) == 0] += white_sigma_m ** 2
     return out
 
