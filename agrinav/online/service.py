@@ -543,3 +543,47 @@ def run_online(config: OnlineConfig, pipeline_factory: PipelineFactory | None = 
     finally:
         summary = svc.close()
     return summary
+
+
+def online_config(sources: list[str], outputs: list[str] | None = None, backend: str = "fg",
+                  lag_s: float | None = None, rate_hz: float = 10.0, implement: bool = False,
+                  log_path: str | None = None, vehicle_path: str | None = None,
+                  calibration_path: str | None = None, crs: str | None = None,
+                  **options: Any) -> OnlineConfig:
+    """An :class:`OnlineConfig` from command-line style arguments.
+
+    The vehicle is ``vehicle_path``, else the first replay run's, else the bundled default
+    tractor; the calibration is ``calibration_path``, else the first replay run's. More
+    :class:`OnlineConfig` fields (``reorder_s``, ``replay_rate``, ...) go in ``options``.
+
+    Raises:
+        InputError / ConfigError: bad SOURCE or --nmea-out text, unreadable files, bad CRS.
+    """
+    from agrinav.config import load_calibration, load_vehicle
+    from agrinav.online.outputs import parse_output
+    from agrinav.online.sources import SourceKind, parse_source
+
+    if backend not in ("fg", "ekf"):
+        raise InputError(f"--backend must be fg or ekf, got '{backend}'")
+    if lag_s is not None and not (lag_s > 0 and math.isfinite(lag_s)):
+        raise InputError(f"--lag must be > 0 s, got {lag_s}")
+    specs = tuple(parse_source(s) for s in sources)
+    outs = tuple(parse_output(o) for o in outputs or ())
+    if crs is not None:
+        crs = resolve_crs(crs, math.nan, math.nan)
+    replay = next((s for s in specs if s.kind is SourceKind.REPLAY), None)
+    vehicle = load_vehicle(vehicle_path) if vehicle_path else None
+    calibration = load_calibration(calibration_path) if calibration_path else None
+    if replay is not None and (vehicle is None or calibration is None):
+        from agrinav.preprocess.build import calibration_from_metadata
+        from agrinav.runformat import read_run
+
+        run = read_run(replay.path, topics=())
+        vehicle = vehicle or run.vehicle
+        calibration = calibration or calibration_from_metadata(run)
+    return OnlineConfig(
+        sources=specs, outputs=outs, backend=backend, lag_s=lag_s, rate_hz=rate_hz,
+        point=OutputPoint.IMPLEMENT if implement else OutputPoint.TRACTOR,
+        vehicle=vehicle or load_vehicle(None), calibration=calibration, crs=crs,
+        log_path=log_path, **options,
+    )
