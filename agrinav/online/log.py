@@ -135,7 +135,6 @@ class RotatingRunLog(threading.Thread):
         self._writer: FlushingRunWriter | None = None
         self._opened = 0.0
         self.parts: list[Path] = []
-        self._stopped = threading.Event()
         self._error: BaseException | None = None
         self._open()  # the first part exists before any input arrives
 

@@ -90,7 +90,7 @@ class NmeaOutputs(threading.Thread):
         self._servers: list[socket.socket] = []
         self._udp: list[tuple[socket.socket, tuple[str, int]]] = []
         self._clients: list[_Client] = []
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.sent_blocks = 0
         try:
             for s in specs:
@@ -132,7 +132,7 @@ class NmeaOutputs(threading.Thread):
         self._q.put((block, recv_ns))
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self._q.put(None)
         if self.is_alive():
             self.join(timeout=5.0)
@@ -153,7 +153,7 @@ class NmeaOutputs(threading.Thread):
     def run(self) -> None:
         last_data = time.monotonic()
         last_invalid = 0.0
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             try:
                 item = self._q.get(timeout=0.02)
             except queue.Empty:

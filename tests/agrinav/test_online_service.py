@@ -1,0 +1,240 @@
+"""The online service with a test-double estimator: time order, output rate, GGA quality 6
+through a GPS outage, implement point, TCP clients, dropouts and recovery, status line."""
+
+from __future__ import annotations
+
+import datetime
+import importlib.util
+import io
+import json
+import math
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agrinav.errors import InputError
+from agrinav.frames import enu_to_geodetic
+from agrinav.importers.nmea import parse_nmea_lines
+from agrinav.online.outputs import parse_output
+from agrinav.online.service import (
+    OnlineConfig,
+    OnlineService,
+    OutputPoint,
+    Reorderer,
+    online_config,
+    run_online,
+)
+from agrinav.online.sources import InputMessage, parse_source
+
+_SUPPORT = None
+
+
+def sup():
+    global _SUPPORT
+    if _SUPPORT is None:
+        path = Path(__file__).with_name("test_online_support.py")
+        spec = importlib.util.spec_from_file_location("_online_support", path)
+        _SUPPORT = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(_SUPPORT)
+    return _SUPPORT
+
+
+def _msg(t_ns: int, topic: str = "/imu") -> InputMessage:
+    return InputMessage(topic, t_ns, {}, 0, "test")
+
+
+def test_reorderer_restores_time_order_and_flags_late_messages():
+    r = Reorderer(hold_s=0.1)
+    out = []
+    for t_ms, now in [(0, 0.0), (50, 0.0), (20, 0.0), (120, 0.0), (260, 0.0)]:
+        ready, late = r.push(_msg(t_ms * 10**6), now)
+        assert not late
+        out += ready
+    assert [m.t_ns // 10**6 for m in out] == [0, 20, 50, 120]
+    ready, late = r.push(_msg(100 * 10**6), 0.0)  # older than what was released
+    assert late and ready == []
+    assert r.poll(0.05) == [] and [m.t_ns // 10**6 for m in r.poll(0.2)] == [260]
+
+
+def test_reorderer_without_hold_passes_through():
+    r = Reorderer(0.0)
+    assert r.push(_msg(5), 0.0) == ([_msg(5)], False)
+    assert r.push(_msg(5, "/gps/fix"), 0.0)[1] is False  # same time, other topic: fine
+    assert r.push(_msg(4), 0.0) == ([], True)
+
+
+def _config(run: Path, udp_port: int, **kw) -> OnlineConfig:
+    return OnlineConfig(sources=(parse_source(f"replay:{run}"),),
+                        outputs=(parse_output(f"udp://127.0.0.1:{udp_port}"),),
+                        replay_rate=kw.pop("replay_rate", 0.0), quiet=True,
+                        crs=sup().CRS, **kw)
+
+
+def _gga_rows(lines: list[str]) -> list[list[str]]:
+    return [ln.split("*")[0].split(",") for ln in lines if ln.startswith("$GPGGA")]
+
+
+def test_replay_to_udp_quality_six_through_a_gps_outage(tmp_path: Path):
+    run = sup().make_run(tmp_path / "r.mcap", duration_s=12.0, outage=(4.0, 8.0))
+    sock, port = sup().udp_listener()
+    sent = []
+    try:
+        svc = OnlineService(_config(run, port), sup().follower_factory,
+                            on_output=lambda f, e: sent.append((f, e))).start()
+        lines = sup().collect_udp(sock, svc.done.is_set)
+        summary = svc.close()
+    finally:
+        sock.close()
+    h = summary.health
+    assert h.processed == h.received == 1200 + 8 + 8 + 120 and h.dropped == 0 and h.late == 0
+    # 10 Hz of estimate time from the first fix to the end: ~12 s * 10
+    assert 115 <= len(sent) <= 121 and h.outputs == len(sent)
+    gga = _gga_rows(lines)
+    assert len(gga) == len(sent)
+    t_s = np.array([(f.t_ns - sup().T0_NS) * 1e-9 for f, _ in sent])
+    np.testing.assert_allclose(np.diff(t_s), 0.1, atol=0.011)
+    quality = np.array([int(r[6]) for r in gga])
+    gap = (t_s > 5.6) & (t_s < 8.0)  # last fix at 3 s; the double says DR after 1.5 s
+    assert np.all(quality[gap] == 6) and np.all(quality[t_s < 4.5] == 1)
+    assert np.all(quality[t_s > 8.1] == 1)
+    # RMC/VTG mode letter agrees: E while estimating
+    rmc = [ln for ln in lines if ln.startswith("$GPRMC")]
+    assert all(r.split("*")[0].endswith(",E") == (q == 6) for r, q in zip(rmc, quality,
+                                                                          strict=True))
+    # what went out is what the estimator said, and it decodes to the same positions
+    fix, vel, report = parse_nmea_lines(lines)
+    assert report.total_skipped == 0 and len(fix) == len(sent)
+    est = np.array([e.pos_enu_m for _, e in sent])
+    geo = enu_to_geodetic(est, sup().CRS)
+    np.testing.assert_allclose(fix["latitude_deg"], geo[:, 0], atol=1e-8)
+    np.testing.assert_allclose(fix["longitude_deg"], geo[:, 1], atol=1e-8)
+    np.testing.assert_allclose(vel["course_deg"], 90.0, atol=0.01)
+    np.testing.assert_allclose(vel["speed_mps"], 2.0, atol=1e-3)
+
+
+def test_implement_point_is_the_working_point(tmp_path: Path):
+    from agrinav.implement import working_point_enu
+
+    run = sup().make_run(tmp_path / "r.mcap", duration_s=3.0, hitch=True)
+    sent = []
+    cfg = _config(run, sup().free_port(socket.SOCK_DGRAM), point=OutputPoint.IMPLEMENT)
+    run_online(cfg, sup().follower_factory, on_output=lambda f, e: sent.append((f, e)))
+    assert len(sent) > 20
+    f, e = sent[-1]
+    want = working_point_enu(e.pos_enu_m[None], np.array([e.heading_rad]), np.array([0.1]),
+                             cfg.vehicle.hitch)[0]
+    geo = enu_to_geodetic(want, sup().CRS)
+    assert math.isclose(f.lat_deg, geo[0], abs_tol=1e-9)
+    assert math.isclose(f.lon_deg, geo[1], abs_tol=1e-9)
+    # the implement trails the tractor (driving East): West of the origin by > 4 m
+    dx = (want - e.pos_enu_m)[0]
+    assert dx < -4.0
+
+
+def test_live_json_to_tcp_clients_with_dropout_and_recovery():
+    port_in = sup().free_port(socket.SOCK_DGRAM)
+    cfg = OnlineConfig(sources=(parse_source(f"json+udp://127.0.0.1:{port_in}"),),
+                       outputs=(parse_output("tcp://127.0.0.1:0"),), reorder_s=0.02,
+                       quiet=True, crs=sup().CRS, stale_after_s=0.4)
+    status = io.StringIO()
+    svc = OnlineService(cfg, sup().follower_factory, status_stream=status).start()
+    assert svc.outputs.tcp_addresses[0][0] == "127.0.0.1"
+    client = socket.create_connection(svc.outputs.tcp_addresses[0], timeout=5)
+    client.setblocking(False)
+    got = b""
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    t_ns = time.time_ns()
+
+    def send(topic, **fields):
+        nonlocal t_ns
+        t_ns += 10_000_000
+        tx.sendto(json.dumps({"topic": topic, "t_ns": t_ns, **fields}).encode(),
+                  ("127.0.0.1", port_in))
+
+    def pump(seconds, imu=True):
+        nonlocal got
+        end = time.monotonic() + seconds
+        k = 0
+        while time.monotonic() < end:
+            if imu:
+                send("/imu", accel_mps2=[0, 0, 9.81], gyro_radps=[0, 0, 0])
+                if k % 50 == 0:
+                    send("/gps/fix", latitude_deg=sup().LAT0, longitude_deg=sup().LON0,
+                         altitude_m=20.0, fix_quality=2, satellites=10, hdop=0.8)
+                k += 1
+            try:
+                got += client.recv(65536)
+            except BlockingIOError:
+                pass
+            time.sleep(0.005)
+
+    try:
+        pump(1.0)
+        assert svc.health.snapshot().output_clients == 1
+        before = svc.health.snapshot()
+        assert not before.sensor("/imu").stale
+        pump(0.8, imu=False)  # the IMU goes silent
+        mid = svc.health.snapshot()
+        assert mid.sensor("/imu").stale and mid.gps_outage
+        line = svc.health.status_line()
+        assert "imu DROPOUT" in line and "GPS OUTAGE" in line
+        n_mid = mid.outputs
+        pump(1.0)  # and comes back: no restart needed
+        after = svc.health.snapshot()
+        assert not after.sensor("/imu").stale and after.outputs > n_mid + 3
+        tx.sendto(b"not json\n", ("127.0.0.1", port_in))
+        pump(0.2, imu=False)
+    finally:
+        client.close()
+        tx.close()
+        summary = svc.close()
+    assert summary.health.malformed == {f"json+udp://127.0.0.1:{port_in}: not a JSON object": 1}
+    text = got.decode("ascii")
+    gga = _gga_rows(text.splitlines())
+    assert len(gga) >= 10
+    assert {r[6] for r in gga} == {"2"}  # the receiver's DGPS carried through
+    fix, _, rep = parse_nmea_lines(text.splitlines(),
+                                   date=datetime.datetime.now(datetime.UTC).date())
+    np.testing.assert_allclose(fix["latitude_deg"], sup().LAT0, atol=1e-8)
+
+
+def test_no_frame_until_the_first_fix_without_crs(tmp_path: Path):
+    run = sup().make_run(tmp_path / "r.mcap", duration_s=3.0)
+    made = []
+
+    def factory(setup, config):
+        made.append(setup)
+        return sup().FollowerPipeline(setup)
+
+    cfg = OnlineConfig(sources=(parse_source(f"replay:{run}"),), replay_rate=0.0, quiet=True)
+    summary = run_online(cfg, factory)
+    assert len(made) == 1 and made[0].crs == "EPSG:32634"
+    assert made[0].t0_ns == sup().T0_NS
+    assert summary.health.processed == summary.health.received
+
+
+def test_online_config_rejects_bad_arguments(tmp_path: Path):
+    with pytest.raises(InputError, match="unknown scheme"):
+        online_config(["foo:bar"])
+    with pytest.raises(InputError, match="--nmea-out"):
+        online_config([f"replay:{tmp_path}/x.mcap"], ["tcp:/nope"])
+    with pytest.raises(InputError, match="backend"):
+        online_config(["json+udp://:5600"], backend="kalman")
+    with pytest.raises(InputError, match="CRS"):
+        online_config(["json+udp://:5600"], crs="EPSG:4326")
+    with pytest.raises(InputError, match="rate"):
+        OnlineService(OnlineConfig(sources=(parse_source("json+udp://:0"),), rate_hz=0.0))
+
+
+def test_a_port_in_use_is_an_input_error():
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        cfg = OnlineConfig(sources=(parse_source("json+udp://127.0.0.1:0"),),
+                           outputs=(parse_output(f"tcp://127.0.0.1:{port}"),), quiet=True)
+        with pytest.raises(InputError, match="cannot listen"):
+            OnlineService(cfg, sup().follower_factory).start()
