@@ -92,25 +92,29 @@ def stationary_segments(t_s: np.ndarray, still: np.ndarray,
 
 
 def stationary_mask(t_s: np.ndarray, gyro_radps: np.ndarray, speed_t_s: np.ndarray | None,
-                    speed_mps: np.ndarray | None, *, max_rate_radps: float = 0.02,
+                    speed_mps: np.ndarray | None, *, max_rate_radps: float = 0.01,
                     max_speed_mps: float = 0.05, window_s: float = 1.0) -> np.ndarray:
-    """Samples (at the IMU times, s) where the vehicle stands still: the gyro magnitude
-    (rad/s) smoothed over ``window_s`` is small and, when a speed (m/s, its own times) is
-    given, the speed is small too."""
+    """Samples (at the IMU times, s) where the vehicle stands still: the speed (m/s, its
+    own times), when given, is small, and the gyro rate (rad/s) less its turn-on bias,
+    smoothed over ``window_s``, is small. The bias (MEMS: up to 1 deg/s per axis) is the
+    median rate over the slow samples (all samples without a speed)."""
     t = np.asarray(t_s, dtype=float)
-    w = np.linalg.norm(np.asarray(gyro_radps, dtype=float), axis=1)
-    if t.size > 1:
-        k = max(1, int(round(window_s / np.median(np.diff(t)))))
-        c = np.concatenate([[0.0], np.cumsum(w)])
-        lo = np.clip(np.arange(t.size) - k // 2, 0, t.size)
-        hi = np.clip(np.arange(t.size) + k // 2 + 1, 0, t.size)
-        w = (c[hi] - c[lo]) / (hi - lo)
-    still = w < max_rate_radps
+    g = np.asarray(gyro_radps, dtype=float)
+    slow = np.ones(t.size, dtype=bool)
     if speed_t_s is not None and speed_mps is not None and len(speed_t_s) > 0:
         v = np.interp(t, np.asarray(speed_t_s, dtype=float),
                       np.abs(np.asarray(speed_mps, dtype=float)))
-        still &= v < max_speed_mps
-    return still
+        slow = v < max_speed_mps
+    if not np.any(slow):
+        return slow
+    w = g - np.median(g[slow], axis=0)
+    if t.size > 1:  # smooth the vector (noise averages out), then take its length
+        k = max(1, int(round(window_s / np.median(np.diff(t)))))
+        c = np.vstack([np.zeros((1, 3)), np.cumsum(w, axis=0)])
+        lo = np.clip(np.arange(t.size) - k // 2, 0, t.size)
+        hi = np.clip(np.arange(t.size) + k // 2 + 1, 0, t.size)
+        w = (c[hi] - c[lo]) / (hi - lo)[:, None]
+    return slow & (np.linalg.norm(w, axis=1) < max_rate_radps)
 
 
 def mounting_static(t_s: np.ndarray, up_case: np.ndarray, yaw_rate_radps: np.ndarray,
