@@ -1,0 +1,115 @@
+"""A real client: gpsd reads our TCP NMEA output and ``gpspipe -w`` reports TPV positions
+that match what the service sent (Debian packages gpsd and gpsd-clients; skipped without)."""
+
+from __future__ import annotations
+
+import datetime
+import importlib.util
+import json
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from agrinav.frames import enu_to_geodetic
+from agrinav.online.outputs import parse_output
+from agrinav.online.service import OnlineConfig, OnlineService
+from agrinav.online.sources import parse_source
+
+GPSD = shutil.which("gpsd") or next(
+    (p for p in ("/usr/sbin/gpsd", "/sbin/gpsd") if Path(p).exists()), None)
+GPSPIPE = shutil.which("gpspipe")
+pytestmark = pytest.mark.skipif(
+    GPSD is None or GPSPIPE is None,
+    reason="gpsd and gpspipe not installed (Debian packages gpsd, gpsd-clients)")
+
+
+def _support():
+    path = Path(__file__).with_name("test_online_support.py")
+    spec = importlib.util.spec_from_file_location("_online_support", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _tpv_t_ns(text: str) -> int:
+    d = datetime.datetime.strptime(text, "%Y-%m-%dT%H:%M:%S.%fZ").replace(tzinfo=datetime.UTC)
+    return int(round(d.timestamp() * 1000)) * 1_000_000
+
+
+def test_gpsd_reads_our_nmea_and_reports_matching_tpv(tmp_path: Path):
+    sup = _support()
+    in_port = sup.free_port(socket.SOCK_DGRAM)
+    gpsd_port = sup.free_port()
+    cfg = OnlineConfig(sources=(parse_source(f"json+udp://127.0.0.1:{in_port}"),),
+                       outputs=(parse_output("tcp://127.0.0.1:0"),), reorder_s=0.0,
+                       quiet=True, crs=sup.CRS, rate_hz=5.0)
+    sent = []
+    svc = OnlineService(cfg, sup.follower_factory,
+                        on_output=lambda f, e: sent.append(f)).start()
+    host, port = svc.outputs.tcp_addresses[0]
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            [GPSD, "-N", "-n", "-S", str(gpsd_port), "-F", str(tmp_path / "gpsd.sock"),
+             f"tcp://{host}:{port}"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        deadline = time.monotonic() + 10
+        while svc.health.snapshot().output_clients < 1:  # gpsd connected to us
+            assert time.monotonic() < deadline, "gpsd never connected"
+            assert procs[0].poll() is None, procs[0].stderr.read()
+            time.sleep(0.05)
+        pipe = subprocess.Popen([GPSPIPE, "-w", "-x", "12", f"127.0.0.1:{gpsd_port}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(pipe)
+        time.sleep(0.5)  # gpspipe connected and watching
+        # 6 s of data in 3 s: IMU at 100 Hz, GPS at 1 Hz, none after 3.5 s (dead reckoning)
+        t0 = time.time_ns() // 10**9 * 10**9
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for k in range(600):
+                t = t0 + k * 10**7
+                if k % 100 == 0 and k < 350:
+                    p = sup.truth_enu([k * 0.01])[0]
+                    lat, lon, alt = enu_to_geodetic(p, sup.CRS)
+                    for line in ({"topic": "/gps/fix", "t_ns": t, "latitude_deg": lat,
+                                  "longitude_deg": lon, "altitude_m": alt, "fix_quality": 1,
+                                  "satellites": 9, "hdop": 0.9},
+                                 {"topic": "/gps/velocity", "t_ns": t, "speed_mps": 2.0,
+                                  "course_deg": 90.0}):
+                        tx.sendto(json.dumps(line).encode(), ("127.0.0.1", in_port))
+                tx.sendto(json.dumps({"topic": "/imu", "t_ns": t, "accel_mps2": [0, 0, 9.8],
+                                      "gyro_radps": [0, 0, 0]}).encode(),
+                          ("127.0.0.1", in_port))
+                time.sleep(0.005)
+        out, _ = pipe.communicate(timeout=20)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(5)
+        svc.close()
+    tpv = [j for j in map(json.loads, filter(None, out.splitlines()))
+           if j.get("class") == "TPV" and "lat" in j]
+    assert len(sent) >= 25 and len(tpv) >= 10, (len(sent), out[-2000:])
+    ours = {f.t_ns // 10_000_000 * 10_000_000: f for f in sent}
+    matched = 0
+    dr_seen = False
+    for j in tpv:
+        f = ours.get(_tpv_t_ns(j["time"])) if "time" in j else None
+        if f is None:
+            continue
+        matched += 1
+        assert abs(j["lat"] - f.lat_deg) < 1e-7 and abs(j["lon"] - f.lon_deg) < 1e-7
+        assert abs(j["speed"] - f.speed_mps) < 0.01
+        assert abs(j["track"] - f.course_deg) < 0.01
+        if "altHAE" in j:
+            assert abs(j["altHAE"] - f.alt_m) < 0.01
+        if int(f.quality) == 6:
+            dr_seen = True
+            assert j.get("status") in (5, 6), j  # gpsd's DR (5; 6 is GNSS+DR in 3.23+)
+        else:
+            assert j.get("status", 1) == 1, j
+    assert matched >= 0.8 * len(tpv)
+    assert dr_seen
