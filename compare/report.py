@@ -166,7 +166,7 @@ def table_rows(cmp: Comparison) -> list[list[str]]:
     return rows
 
 
-def _md_table(head: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
+def md_table(head: tuple[str, ...] | list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(c.replace("|", "/") for c in row) + " |" for row in rows]
     return "\n".join(lines)
@@ -197,10 +197,10 @@ def render_markdown(cmp: Comparison, figure_names: list[tuple[str, str]] | None 
     out = [f"# Comparison: {cmp.run}", "",
            f"Duration {cmp.duration_s:.0f} s; relative-path sigma {cmp.sigma_s:g} s; "
            f"GPS outages: {len(cmp.outages_s)}.", "", scoring_text(cmp), "",
-           _md_table(TABLE_HEAD, table_rows(cmp)), ""]
+           md_table(TABLE_HEAD, table_rows(cmp)), ""]
     head, rows = _sigma_rows(cmp)
     if rows:
-        out += ["## Relative improvement (%) against sigma", "", _md_table(head, rows), ""]
+        out += ["## Relative improvement (%) against sigma", "", md_table(head, rows), ""]
     if cmp.notes:
         out += ["## Notes", ""] + [f"- {n}" for n in cmp.notes] + [""]
     if figure_names:

@@ -11,12 +11,13 @@ timings, with a note that the scores were skipped.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from agrinav.config import Calibration, MagCalibration
+from agrinav.config import Calibration
 from agrinav.errors import AgrinavError, InputError
 from agrinav.frames import geodetic_to_enu
 from agrinav.runformat import Run, read_run
@@ -173,7 +174,8 @@ def gps_outages(stream: MeasurementStream) -> tuple[tuple[float, float], ...]:
 
 
 def run_backends(stream: MeasurementStream, names: list[str] | tuple[str, ...],
-                 lag_s: float | None = None, duration_s: float | None = None
+                 lag_s: float | None = None, duration_s: float | None = None,
+                 on_done: Callable[[BackendResult], None] | None = None
                  ) -> list[BackendResult]:
     """Run each named back end on ``stream``; a failure becomes a result with its reason.
 
@@ -182,10 +184,13 @@ def run_backends(stream: MeasurementStream, names: list[str] | tuple[str, ...],
         names: back-end names (``gps``, ``ekf``, ``ekf-smooth``, ``fg``, ``fg-batch``).
         lag_s: fixed-lag window for ``fg``, s (None: its default).
         duration_s: the run's duration for the real-time factor, s (None: the stream's span).
+        on_done: called with each result as it is ready (progress display).
     """
     span = (stream.end_s - stream.start_s) if duration_s is None else duration_s
-    out = []
+    out: list[BackendResult] = []
     for name in names:
+        if on_done is not None and out:
+            on_done(out[-1])
         t0 = time.perf_counter()
         try:
             res = run_backend(name, stream, lag_s)
@@ -205,6 +210,8 @@ def run_backends(stream: MeasurementStream, names: list[str] | tuple[str, ...],
             continue
         rtf = span / res.wall_s if res.wall_s > 0 else float("nan")
         out.append(BackendResult(name, traj, res.wall_s, rtf))
+    if on_done is not None and out:
+        on_done(out[-1])
     return out
 
 
@@ -258,8 +265,8 @@ def score_antenna_track(name: str, t_s: np.ndarray, antenna_enu_m: np.ndarray,
 def compare_stream(stream: MeasurementStream, reference: Reference | None,
                    backends: list[str] | tuple[str, ...], run_name: str,
                    sigma_s: float = m.DEFAULT_SIGMA_S, lag_s: float | None = None,
-                   duration_s: float | None = None, notes: tuple[str, ...] = ()
-                   ) -> Comparison:
+                   duration_s: float | None = None, notes: tuple[str, ...] = (),
+                   on_done: Callable[[BackendResult], None] | None = None) -> Comparison:
     """Run and score back ends on an already built stream (see :func:`compare_run`).
 
     Args:
@@ -272,6 +279,7 @@ def compare_stream(stream: MeasurementStream, reference: Reference | None,
         lag_s: ``fg`` lag, s.
         duration_s: run duration, s (None: the stream's span).
         notes: notes from earlier stages (reading, calibration).
+        on_done: called with each back end's result as it is ready.
     """
     if not sigma_s > 0:
         raise InputError(f"--sigma must be > 0 s, got {sigma_s}")
@@ -282,7 +290,7 @@ def compare_stream(stream: MeasurementStream, reference: Reference | None,
     if "gps" not in names:
         names.insert(0, "gps")
     span = (stream.end_s - stream.start_s) if duration_s is None else duration_s
-    results = run_backends(stream, names, lag_s, span)
+    results = run_backends(stream, names, lag_s, span, on_done)
     notes_l = list(notes)
     for r in results:
         if not r.ok:
@@ -335,27 +343,6 @@ def compare_stream(stream: MeasurementStream, reference: Reference | None,
 # --------------------------------------------------------------------- whole runs
 
 
-def _self_calibrated_magnetometer(run: Run, stream: MeasurementStream,
-                                  calibration: Calibration | None) -> MagCalibration:
-    """Fit the magnetometer on the run itself (paper Section III.A: an arbitrary drive),
-    using the roll/pitch and GPS course of a stream built without it."""
-    from agrinav.calibration.magnetometer import calibrate_magnetometer
-    from agrinav.preprocess.imu import case_to_tractor, mounting_rpy
-
-    imu = run["/imu"]
-    mag = np.asarray(imu["mag"], dtype=float)
-    ok = np.all(np.isfinite(mag), axis=1)
-    if stream.imu is None or stream.gps_vel is None or not np.any(ok):
-        raise InputError(f"{run.path}: magnetometer self-calibration needs IMU attitude and "
-                         "GPS course")
-    t = (imu.t_ns[ok] - np.int64(stream.t0_ns)).astype(np.float64) * 1e-9
-    mag_t = case_to_tractor(mag[ok], mounting_rpy(run.vehicle, calibration))
-    roll = np.interp(t, stream.imu.t_s, stream.imu.roll_rad)
-    pitch = np.interp(t, stream.imu.t_s, stream.imu.pitch_rad)
-    v = stream.gps_vel
-    return calibrate_magnetometer(t, mag_t, roll, pitch, v.t_s, v.course_rad, v.speed_mps)
-
-
 def prepare_stream(run: Run, calibration: Calibration | None = None, crs: str | None = None
                    ) -> tuple[MeasurementStream, list[str]]:
     """The front end for a comparison: ``agrinav.preprocess.build_stream`` with the given
@@ -369,17 +356,18 @@ def prepare_stream(run: Run, calibration: Calibration | None = None, crs: str | 
     notes: list[str] = []
     if calibration is None:
         calibration = calibration_from_metadata(run)
-    stream = build_stream(run, crs=crs, calibration=calibration)
     imu = run.get("/imu")
     has_mag = imu is not None and imu.has("mag")
     if not has_mag or (calibration is not None and calibration.magnetometer is not None):
-        return stream, notes
+        return build_stream(run, crs=crs, calibration=calibration), notes
     try:
-        mag_cal = _self_calibrated_magnetometer(run, stream, calibration)
+        from agrinav.calibration.runs import magnetometer_from_run
+
+        mag_cal = magnetometer_from_run(run, calibration).calibration
     except AgrinavError as exc:
         notes.append(f"the run has a magnetometer but no calibration, and calibrating it on "
                      f"the run failed ({exc}): the magnetometer heading is not used")
-        return stream, notes
+        return build_stream(run, crs=crs, calibration=calibration), notes
     mounting = calibration.mounting if calibration is not None else None
     stream = build_stream(run, crs=crs,
                           calibration=Calibration(magnetometer=mag_cal, mounting=mounting))
@@ -391,8 +379,8 @@ def prepare_stream(run: Run, calibration: Calibration | None = None, crs: str | 
 
 def compare_run(path: str | Path, backends: list[str] | tuple[str, ...] = ("gps", "ekf", "fg"),
                 sigma_s: float = m.DEFAULT_SIGMA_S, lag_s: float | None = None,
-                calibration: Calibration | None = None, crs: str | None = None
-                ) -> Comparison:
+                calibration: Calibration | None = None, crs: str | None = None,
+                on_done: Callable[[BackendResult], None] | None = None) -> Comparison:
     """Read a run, build its stream (calibrating the magnetometer on the run when needed),
     run and score the back ends.
 
@@ -404,6 +392,7 @@ def compare_run(path: str | Path, backends: list[str] | tuple[str, ...] = ("gps"
         calibration: magnetometer/mounting calibration (None: the run's stored one, else a
             magnetometer fit on the run itself).
         crs: global frame (None: UTM zone of the first fix).
+        on_done: called with each back end's result as it is ready.
 
     Raises:
         InputError: missing/unreadable file, no GPS, unknown back end.
@@ -417,4 +406,4 @@ def compare_run(path: str | Path, backends: list[str] | tuple[str, ...] = ("gps"
     notes += cal_notes + stream.report.lines()
     reference = reference_of(run, stream)
     return compare_stream(stream, reference, backends, Path(path).stem, sigma_s, lag_s,
-                          run.duration_s, tuple(notes))
+                          run.duration_s, tuple(notes), on_done)

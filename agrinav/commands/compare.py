@@ -1,0 +1,141 @@
+"""``agrinav compare``: score back ends side by side on one run, or on the simulated suite.
+
+A thin parser over :func:`compare.runner.compare_run` + :func:`compare.report.write_report`
+(one run) and :func:`compare.suite.run_suite` (``--scenarios``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from agrinav.console import EXIT_FAILED, EXIT_OK, Progress, summary, warn
+from agrinav.errors import InputError
+from compare.backends import BACKENDS
+from compare.metrics import DEFAULT_SIGMA_S
+
+DEFAULT_BACKENDS = BACKENDS
+
+
+def _backend_list(values: list[str]) -> list[str]:
+    names = [n.strip() for v in values for n in v.split(",") if n.strip()]
+    for n in names:
+        if n not in BACKENDS:
+            raise InputError(f"unknown backend '{n}' (expected one of {', '.join(BACKENDS)})")
+    if not names:
+        raise InputError("--backends needs at least one name")
+    return names
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a positive number, got {value:g}")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "compare",
+        help="score back ends side by side (absolute/relative CEP95, Table III style)",
+        description="Run the chosen back ends on one run through the same front end and "
+        "score them against the RTK reference at the GPS antenna: absolute and relative "
+        "CEP95, improvement against raw GPS (reduction of the 95%% circle's area), RMSE, "
+        "max, pass-to-pass; writes DIR/metrics.json, report.md, a self-contained "
+        "report.html, <name>.csv per estimator and estimates.mcap. With --scenarios, "
+        "simulate the paper's drives and compare against the paper's Table III.",
+    )
+    p.add_argument("run", nargs="?", metavar="RUN.mcap", help="the run to compare")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), metavar="NAME",
+                   help=f"back ends to run ({', '.join(BACKENDS)}; default all; gps is "
+                   "always scored)")
+    p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA_S, metavar="S",
+                   help=f"relative-path Gaussian smoothing sigma, s (default "
+                   f"{DEFAULT_SIGMA_S:g})")
+    p.add_argument("--lag", type=float, default=None, metavar="S",
+                   help="fixed-lag window of 'fg', s (default: the smoother's own)")
+    p.add_argument("--calibration", metavar="FILE", default=None,
+                   help="calibration JSON (agrinav calibrate); default: the run's stored one, "
+                   "else the magnetometer is calibrated on the run itself")
+    p.add_argument("--crs", default=None, metavar="CRS",
+                   help="global frame, any projected CRS (default: UTM zone of the first fix)")
+    p.add_argument("--scenarios", nargs="+", metavar="NAME", default=None,
+                   help="instead of RUN: simulate these drives ('all' = parallel-i "
+                   "parallel-ii around-field random road and a 60 s outage case)")
+    p.add_argument("--seeds", type=int, default=3, metavar="N",
+                   help="with --scenarios: seeds per drive (default 3)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="with --scenarios: simulated duration per drive, s (default 900)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures (faster)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    backends = _backend_list(args.backends)
+    _positive("--sigma", args.sigma)
+    _positive("--lag", args.lag)
+    _positive("--duration", args.duration)
+    if args.scenarios is not None:
+        if args.run is not None:
+            raise InputError("give either RUN.mcap or --scenarios, not both")
+        if args.seeds < 1:
+            raise InputError(f"--seeds must be at least 1, got {args.seeds}")
+        return _suite(args, backends)
+    if args.run is None:
+        raise InputError("give RUN.mcap or --scenarios")
+    return _single(args, backends)
+
+
+def _single(args: argparse.Namespace, backends: list[str]) -> int:
+    from agrinav.config import load_calibration
+    from compare.report import ensure_dir, write_report
+    from compare.runner import compare_run
+
+    ensure_dir(args.out)
+    cal = load_calibration(args.calibration) if args.calibration else None
+    with Progress(len(backends) + 1, "compare", args.quiet) as bar:
+        done = [0]
+
+        def tick(_result: object) -> None:
+            done[0] += 1
+            bar.update(done[0])
+
+        cmp = compare_run(args.run, backends, args.sigma, args.lag, cal, args.crs, tick)
+        files = write_report(cmp, args.out, figures=not args.no_figures)
+    for note in files.notes:
+        warn(f"note: {note}")
+    summary(single_summary(cmp, files.report_html))
+    return EXIT_OK if all(r.ok for r in cmp.results) else EXIT_FAILED
+
+
+def single_summary(cmp, report_html: Path) -> str:
+    """The one-line summary of a single-run comparison."""
+    parts = []
+    for r in cmp.results:
+        sc = cmp.scores.get(r.name)
+        if not r.ok:
+            parts.append(f"{r.name} FAILED")
+        elif sc is None or sc.absolute is None:
+            parts.append(f"{r.name} ok")
+        elif r.name == "gps":
+            parts.append(f"gps abs {sc.absolute.cep95_m:.2f} m")
+        else:
+            parts.append(f"{r.name} abs {sc.abs_improvement_pct:+.1f}% rel "
+                         f"{sc.rel_improvement_pct:+.1f}%")
+    return (f"compared {cmp.run} ({cmp.duration_s:.0f} s, sigma {cmp.sigma_s:g} s): "
+            f"{', '.join(parts)}; report {report_html}")
+
+
+def _suite(args: argparse.Namespace, backends: list[str]) -> int:
+    from compare.suite import DEFAULT_DURATION_S, parse_drives, run_suite
+
+    drives = parse_drives(args.scenarios)
+    duration = args.duration if args.duration is not None else DEFAULT_DURATION_S
+    res = run_suite(drives, args.out, backends=backends, seeds=args.seeds,
+                    duration_s=duration, sigma_s=args.sigma, lag_s=args.lag,
+                    quiet=args.quiet, figures=not args.no_figures)
+    for note in res.notes:
+        warn(f"note: {note}")
+    summary(res.summary_line())
+    return EXIT_OK if res.all_ran else EXIT_FAILED
