@@ -83,6 +83,8 @@ def test_gpsd_reads_our_nmea_and_reports_matching_tpv(tmp_path: Path):
                                       "gyro_radps": [0, 0, 0]}).encode(),
                           ("127.0.0.1", in_port))
                 time.sleep(0.005)
+        time.sleep(1.0)  # the last sentences reach gpsd and gpspipe
+        pipe.terminate()  # -x 12 bounds it if anything hangs
         out, _ = pipe.communicate(timeout=20)
     finally:
         for p in procs:
