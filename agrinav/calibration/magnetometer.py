@@ -106,21 +106,30 @@ def _fit_linear(mag: np.ndarray, roll: np.ndarray, pitch: np.ndarray, psi: np.nd
     rl = rot_y(pitch) @ rot_x(roll)
     g = np.einsum("nji,nj->ni", rl, e)  # Rl^T e
     n = psi.size
-    # Unknowns theta = [P row-major (9), h (3)]; rows: sample n, component r.
-    d = np.zeros((n, 3, 12))
+    # Unknowns theta = [P row-major (9), h (3)]. Every field component r has the same
+    # regressors [g, 1], so the normal equations are three copies of one 4x4 block (plus
+    # the prior's coupling of the third row to the first two).
+    x = np.column_stack([g, np.ones(n)])
+    gram = x.T @ x
+    rhs = x.T @ mag  # (4, 3)
+    idx = [[3 * r, 3 * r + 1, 3 * r + 2, 9 + r] for r in range(3)]
+    normal = np.zeros((12, 12))
+    b = np.zeros(12)
     for r in range(3):
-        d[:, r, 3 * r:3 * r + 3] = g
-        d[:, r, 9 + r] = 1.0
-    d = d.reshape(3 * n, 12)
-    y = mag.reshape(3 * n)
+        normal[np.ix_(idx[r], idx[r])] = gram
+        b[idx[r]] = rhs[:, r]
     w = prior_weight * np.sqrt(n)
     prior = np.zeros((3, 12))
     prior[0, 2] = w  # P[0, 2] ~ 0
     prior[1, 5] = w  # P[1, 2] ~ 0
     prior[2, 8] = w * abs(kappa)  # P[2, 2] ~ (P[0, 0] + P[1, 1]) / 2, scaled like its column
     prior[2, 0] = prior[2, 4] = -0.5 * w * abs(kappa)
-    theta, *_ = np.linalg.lstsq(np.vstack([d, prior]), np.concatenate([y, np.zeros(3)]),
-                                rcond=None)
+    normal += prior.T @ prior
+    try:
+        theta = np.linalg.solve(normal, b)
+    except np.linalg.LinAlgError:
+        raise EstimationError("magnetometer fit is singular (course variation too small)") \
+            from None
     return theta[:9].reshape(3, 3), theta[9:]
 
 

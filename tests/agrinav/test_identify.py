@@ -120,7 +120,7 @@ def test_identify_receiver_with_gaps_and_reference(haicom):
     res = identify_receiver(t[keep], pos[keep], order=3, reference_en_m=np.array([500.0,
                                                                                   -200.0]))
     assert res.outage_gaps == 1
-    assert res.receiver.bias_sigma_m == pytest.approx(1.5, abs=1.5)
+    assert res.receiver.bias_sigma_m == pytest.approx(1.5, abs=0.6)
     obj = res.receiver.to_dict()
     back = ReceiverModel.from_dict(json.loads(json.dumps(obj)))
     np.testing.assert_allclose(back.x.A, res.x.model.A)
