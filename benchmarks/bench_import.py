@@ -15,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agrinav.importers.nmea import KNOT_MPS, nmea_checksum
+from agrinav.importers.csv_bundle import read_imu_csv, read_speed_csv
+from agrinav.importers.nmea import KNOT_MPS, nmea_checksum, read_nmea
 from agrinav.importers.run_import import import_run
-from agrinav.runformat import read_run
+from agrinav.runformat import read_run, write_run
 
 T0_S = 1_715_680_800  # 2024-05-14T10:00:00Z
 DURATION_S = 3600
@@ -82,6 +83,19 @@ def main() -> None:
         (d / "imu.csv").write_text(_imu_csv(rng))
         (d / "speed.csv").write_text(_speed_csv(rng))
         sizes = {p.name: p.stat().st_size / 1e6 for p in d.iterdir()}
+        # where the import time goes: decoding the text vs writing the MCAP
+        t0 = time.perf_counter()
+        fix, vel, _ = read_nmea(d / "gps.nmea")
+        t_nmea = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        imu, _ = read_imu_csv(d / "imu.csv")
+        t_imu = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        speeds, _ = read_speed_csv(d / "speed.csv")
+        t_speed = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        write_run(d / "parts.mcap", [fix, vel, imu, *speeds])
+        t_write = time.perf_counter() - t0
         out = d / "run.mcap"
         t0 = time.perf_counter()
         summary = import_run(out, gps=d / "gps.nmea", imu=d / "imu.csv",
@@ -105,6 +119,10 @@ def main() -> None:
         print(f"run file: {out.stat().st_size / 1e6:.1f} MB")
         print(f"import (decode + write MCAP), 1 h:  {t_import:6.2f} s "
               f"({DURATION_S / t_import:,.0f}x real time)")
+        print(f"  of which decode NMEA {t_nmea:.2f} s, imu.csv {t_imu:.2f} s, "
+              f"speed.csv {t_speed:.2f} s; write_run {t_write:.2f} s "
+              f"({(t_write / (len(imu) + len(fix) + len(vel) + sum(map(len, speeds)))) * 1e6:.1f}"
+              " us per message)")
         print(f"read_run of the imported run:       {t_read:6.2f} s")
         if build_stream is not None:
             print(f"build_stream (preprocess, {n_imu} IMU): {t_pre:6.2f} s")

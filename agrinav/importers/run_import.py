@@ -91,8 +91,9 @@ def _as_source(spec: str | Path | Source) -> Source:
 
 
 def _gnss(src: Source, topic: str, nmea_date: _dt.date | None
-          ) -> tuple[list[Columns], Any]:
-    """Fix (and, for the GPS role, velocity) columns of a GNSS source on ``topic``."""
+          ) -> tuple[list[Columns], Any, int]:
+    """Fix (and, for the GPS role, velocity) columns of a GNSS source on ``topic``, the
+    report, and how many velocities a reference source had that the run does not use."""
     if src.format is SourceFormat.NMEA:
         fix, vel, rep = read_nmea(src.path, date=nmea_date)
         fix = _rename(fix, topic)
@@ -100,7 +101,8 @@ def _gnss(src: Source, topic: str, nmea_date: _dt.date | None
         fix, vel, rep = read_rtklib(src.path, topic=topic)
     else:
         fix, vel, rep = read_gps_csv(src.path, topic=topic)
-    return ([fix, vel] if topic == "/gps/fix" else [fix]), rep
+    return ([fix, vel] if topic == "/gps/fix" else [fix]), rep, (
+        len(vel) if topic != "/gps/fix" else 0)
 
 
 def import_run(
@@ -156,12 +158,13 @@ def import_run(
 
     topics: list[Columns] = []
     reports = []
+    unused_vel = 0
     if "gps" in sources:
-        cols, rep = _gnss(sources["gps"], "/gps/fix", nmea_date)
+        cols, rep, _ = _gnss(sources["gps"], "/gps/fix", nmea_date)
         topics += cols
         reports.append(rep)
     if "reference" in sources:
-        cols, rep = _gnss(sources["reference"], "/reference/fix", nmea_date)
+        cols, rep, unused_vel = _gnss(sources["reference"], "/reference/fix", nmea_date)
         topics += cols
         reports.append(rep)
     if "imu" in sources:
@@ -182,6 +185,9 @@ def import_run(
             notes[(rep.source, note)] = n
         for kind, n in getattr(rep, "ignored_types", {}).items():
             notes[(rep.source, f"{kind} sentences not used")] = n
+    if unused_vel:
+        notes[(str(sources["reference"].path),
+               "reference velocities not used (the reference keeps positions only)")] = unused_vel
     if vehicle is None:
         notes[("vehicle", "no vehicle JSON given: the default vehicle is stored")] = 1
 

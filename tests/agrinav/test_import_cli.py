@@ -154,3 +154,14 @@ def test_real_rtklib_walk_import(realdata: Path, tmp_path: Path) -> None:
     assert abs(int(imu.t_ns[0]) - int(ref.t_ns[0])) < 5 * 10**9
     # and the times are UTC: 2025-08-28 17:30:21.749 UTC is 17:30:39.749 GPST
     assert int(ref.t_ns[0]) == 1756402221749000000
+
+
+def test_nmea_as_reference_keeps_positions_and_notes_unused_velocity(tmp_path: Path) -> None:
+    out = tmp_path / "ref.mcap"
+    summary = import_run(out, reference=f"nmea:{EX / 'gps.nmea'}",
+                         gps=f"csv:{EX / 'gps.csv'}")
+    run = read_run(out)
+    assert len(run["/reference/fix"]) == 3 and len(run["/gps/fix"]) == 3
+    assert len(run["/gps/velocity"]) == 3  # from gps.csv, not from the reference
+    note = [n for (src, k), n in summary.notes.items() if "reference velocities" in k]
+    assert note == [3]
