@@ -497,16 +497,18 @@ def fix_columns(topic: str, rows: list[tuple]) -> Columns:
 
 
 def read_text_lines(path: str | Path) -> list[str]:
-    """A text file's lines; undecodable bytes become U+FFFD (the checksum then fails)."""
+    """A text file's lines (UTF-8, a leading byte-order mark dropped); undecodable bytes
+    become U+FFFD, so a sentence holding them fails its checksum."""
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file")
     if p.is_dir():
         raise InputError(f"{p}: is a directory, expected a file")
     try:
-        return p.read_text(encoding="ascii", errors="replace").splitlines()
+        text = p.read_text(encoding="utf-8", errors="replace")
     except OSError as exc:
         raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    return text.removeprefix("\ufeff").splitlines()
 
 
 def read_nmea(

@@ -155,3 +155,10 @@ def test_real_walk_imu_csv(realdata: Path) -> None:
     dt_ms = np.diff(imu.t_ns) * 1e-6
     assert np.median(dt_ms) == pytest.approx(6.0, abs=0.05)
     assert np.max(np.abs(imu["gyro_radps"])) < 5.0  # rad/s, a walk
+
+
+def test_csv_with_bom_and_crlf(tmp_path: Path) -> None:
+    p = tmp_path / "imu.csv"
+    p.write_bytes(b"\xef\xbb\xbf" + (IMU_HEAD + "\r\n" + "\r\n".join(_imu_rows(3))).encode())
+    imu, rep = read_imu_csv(p)
+    assert len(imu) == 3 and rep.total_skipped == 0
