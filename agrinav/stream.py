@@ -65,6 +65,10 @@ class ImuBlock:
         accel_level_mps2: (N, 3) kinematic acceleration of the tractor origin in the level
             heading frame, m/s^2 (eq. 10 without the yaw rotation; gravity removed).
         yaw_rate_radps: (N,) heading rate dpsi/dt from eq. (8)-(9), rad/s.
+        gyro_bias_radps: (N, 3) the front end's gyro bias estimate (tractor axes, rad/s;
+            from standstills, zero until one is seen) or None. ``gyro_tractor_radps`` is
+            raw (bias included); roll, pitch, ``accel_level_mps2`` and ``yaw_rate_radps``
+            are computed from the bias-corrected rates.
     """
 
     t_s: np.ndarray
@@ -74,6 +78,7 @@ class ImuBlock:
     pitch_rad: np.ndarray
     accel_level_mps2: np.ndarray
     yaw_rate_radps: np.ndarray
+    gyro_bias_radps: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])

@@ -33,6 +33,7 @@ from agrinav.preprocess.imu import (
 from agrinav.preprocess.magnetometer import heading_block
 from agrinav.preprocess.settings import PreprocessSettings
 from agrinav.preprocess.speeds import hold_previous, radar_block, wheel_block
+from agrinav.preprocess.standstill import gyro_bias_causal, standstill_mask
 from agrinav.preprocess.tally import Tally
 from agrinav.runformat import Columns, Run
 from agrinav.stream import (
@@ -110,16 +111,22 @@ def clean_columns(cols: Columns | None, required: Sequence[str], tally: Tally
 
 
 def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBlock | None,
-                     gps_vel: GpsVelocityBlock | None) -> np.ndarray | None:
-    """The tractor's signed forward speed (m/s) held at times ``t_s`` (causal): the wheel
-    speed, else the valid radar samples, else the GPS speed (unsigned); None with none."""
+                     gps_vel: GpsVelocityBlock | None
+                     ) -> tuple[np.ndarray | None, np.ndarray]:
+    """The tractor's signed forward speed (m/s) held at times ``t_s`` (s; causal, the first
+    value before the first sample): the wheel speed, else the valid radar samples, else the
+    GPS speed (unsigned); None with none. Also whether each time is at or after the source's
+    first sample."""
+    src: tuple[np.ndarray, np.ndarray] | None = None
     if wheel is not None and len(wheel):
-        return hold_previous(wheel.t_s, wheel.speed_mps, t_s)
-    if radar is not None and np.any(radar.valid):
-        return hold_previous(radar.t_s[radar.valid], radar.speed_mps[radar.valid], t_s)
-    if gps_vel is not None and len(gps_vel):
-        return hold_previous(gps_vel.t_s, gps_vel.speed_mps, t_s)
-    return None
+        src = (wheel.t_s, wheel.speed_mps)
+    elif radar is not None and np.any(radar.valid):
+        src = (radar.t_s[radar.valid], radar.speed_mps[radar.valid])
+    elif gps_vel is not None and len(gps_vel):
+        src = (gps_vel.t_s, gps_vel.speed_mps)
+    if src is None:
+        return None, np.zeros(t_s.shape[0], dtype=bool)
+    return hold_previous(src[0], src[1], t_s), t_s >= src[0][0]
 
 
 def imu_design_dt_s(t_s: np.ndarray) -> float:
@@ -132,7 +139,8 @@ def imu_design_dt_s(t_s: np.ndarray) -> float:
 def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.ndarray,
               euler_case_rad: np.ndarray | None, mount_rpy_rad: np.ndarray,
               vehicle: VehicleConfig, speed_mps: np.ndarray | None, s: PreprocessSettings,
-              tally: Tally, dt_design_s: float | None = None) -> ImuBlock:
+              tally: Tally, dt_design_s: float | None = None,
+              speed_known: np.ndarray | bool = True) -> ImuBlock:
     """The IMU block (paper Section V.C) over a whole run.
 
     Args:
@@ -143,12 +151,22 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
             fall back to the attitude filter.
         mount_rpy_rad: (3,) case mounting (rad), :func:`.imu.mounting_rpy`.
         vehicle: lever arm of the IMU.
-        speed_mps: (N,) forward speed at the sample times (m/s) or None.
+        speed_mps: (N,) forward speed held at the sample times (m/s) or None.
+        speed_known: (N,) False before the first speed sample (never judged standstill).
         dt_design_s: filter design period, s (default: the median interval).
     """
     dt = imu_design_dt_s(t_s) if dt_design_s is None else float(dt_design_s)
     f_t = case_to_tractor(accel_case_mps2, mount_rpy_rad)
-    w_t = case_to_tractor(gyro_case_radps, mount_rpy_rad)
+    w_raw = case_to_tractor(gyro_case_radps, mount_rpy_rad)
+    bias = np.zeros_like(w_raw)
+    if speed_mps is None:
+        tally.note(IMU, "no speed sensor: gyro bias not removed")
+    else:
+        still = standstill_mask(t_s, speed_mps, s) & speed_known
+        if not np.any(still):
+            tally.note(IMU, "no standstill: gyro bias not removed")
+        bias = gyro_bias_causal(w_raw, still, int(round(s.standstill_min_s / dt)))
+    w_t = w_raw - bias
     w_s = lowpass1(s.gyro_tau_s, dt).run(w_t)  # light smoothing before differentiating
     w_dot = backward_difference(t_s, w_s)
     f_o = specific_force_at_origin(f_t, w_s, w_dot, vehicle.imu_lever_arm_m)
@@ -178,10 +196,10 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
                       int(np.sum(~have_unit)))
     gaps = int(np.sum(np.diff(t_s) > s.max_imu_gap_s)) if t_s.shape[0] > 1 else 0
     tally.add(IMU, f"gaps longer than {s.max_imu_gap_s:g} s", gaps)
-    return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_t, roll_rad=roll,
-                    pitch_rad=pitch, accel_level_mps2=accel_level(f_o, roll, pitch,
-                                                                  s.gravity_mps2),
-                    yaw_rate_radps=yaw_rate(w_t, roll, pitch))
+    return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_raw,
+                    roll_rad=roll, pitch_rad=pitch,
+                    accel_level_mps2=accel_level(f_o, roll, pitch, s.gravity_mps2),
+                    yaw_rate_radps=yaw_rate(w_t, roll, pitch), gyro_bias_radps=bias)
 
 
 def build_stream(run: Run, crs: str | None = None, calibration: Calibration | None = None,
@@ -246,8 +264,9 @@ def build_stream(run: Run, crs: str | None = None, calibration: Calibration | No
         t_imu = t_of(ic)
         mount = mounting_rpy(run.vehicle, calibration)
         euler = ic.data.get("euler_rad") if ic.has("euler_rad") else None
+        v_imu, v_known = forward_speed_at(t_imu, wheel, radar, gps_vel)
         imu = imu_block(t_imu, ic["accel_mps2"], ic["gyro_radps"], euler, mount, run.vehicle,
-                        forward_speed_at(t_imu, wheel, radar, gps_vel), s, tally)
+                        v_imu, s, tally, speed_known=v_known)
         if ic.has("mag"):
             mag_t = case_to_tractor(np.asarray(ic.data["mag"], dtype=float), mount)
             mag_heading = heading_block(t_imu, mag_t, imu.roll_rad, imu.pitch_rad,

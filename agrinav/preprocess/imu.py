@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from agrinav.config import Calibration, VehicleConfig
-from agrinav.frames import euler_rate_matrix, level_from_tractor, mounting_matrix, rot_rpy
+from agrinav.frames import mounting_matrix
 
 
 def mounting_rpy(vehicle: VehicleConfig, calibration: Calibration | None) -> np.ndarray:
@@ -28,15 +28,33 @@ def case_to_tractor(vec_case: np.ndarray, mounting_rpy_rad: np.ndarray) -> np.nd
     return np.asarray(vec_case, dtype=float) @ mounting_matrix(mounting_rpy_rad).T
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (or one of them (3,)), written out: faster
+    than :func:`numpy.cross` on the small arrays of the streaming path."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], -1)
+
+
 def tractor_roll_pitch_from_unit(euler_case_rad: np.ndarray, mounting_rpy_rad: np.ndarray
                                  ) -> tuple[np.ndarray, np.ndarray]:
     """Tractor roll and pitch (rad) from the unit's own case attitude (N, 3) (roll, pitch,
     yaw of the case vs the global frame): ``R_tractor = R_case M^T``. Roll and pitch depend
     only on the bottom row of R, so the unit's (often unusable) yaw drops out."""
+    return roll_pitch_from_unit_m(euler_case_rad, mounting_matrix(mounting_rpy_rad))
+
+
+def roll_pitch_from_unit_m(euler_case_rad: np.ndarray, mount_m: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`tractor_roll_pitch_from_unit` with the mounting given as its matrix
+    (:func:`agrinav.frames.mounting_matrix`)."""
     e = np.asarray(euler_case_rad, dtype=float)
-    r_case = rot_rpy(e[:, 0], e[:, 1], e[:, 2])
-    r_t = r_case @ mounting_matrix(mounting_rpy_rad).T
-    return np.arctan2(r_t[:, 2, 1], r_t[:, 2, 2]), -np.arcsin(np.clip(r_t[:, 2, 0], -1, 1))
+    sr, cr, sp, cp = np.sin(e[:, 0]), np.cos(e[:, 0]), np.sin(e[:, 1]), np.cos(e[:, 1])
+    bottom_case = np.stack([-sp, sr * cp, cr * cp], -1)  # R_case[2, :], yaw-free
+    b = bottom_case @ np.asarray(mount_m).T  # R_tractor[2, :]
+    return np.arctan2(b[:, 1], b[:, 2]), -np.arcsin(np.clip(b[:, 0], -1.0, 1.0))
 
 
 def backward_difference(t_s: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -55,9 +73,7 @@ def lever_arm_acceleration(omega_radps: np.ndarray, omega_dot_radps2: np.ndarray
     ``Omega_dot r = omega_dot x r`` plus centripetal ``Omega Omega r = omega x (omega x r)``,
     (N, 3) m/s^2 in tractor axes."""
     r = np.asarray(lever_arm_m, dtype=float)
-    tangential = np.cross(omega_dot_radps2, r)
-    centripetal = np.cross(omega_radps, np.cross(omega_radps, r))
-    return tangential + centripetal
+    return cross(omega_dot_radps2, r) + cross(omega_radps, cross(omega_radps, r))
 
 
 def specific_force_at_origin(accel_tractor_mps2: np.ndarray, omega_radps: np.ndarray,
@@ -74,16 +90,22 @@ def accel_level(f_origin_mps2: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.n
     """Eq. (10) up to the final yaw rotation: ``Ry(pitch) Rx(roll) f - [0, 0, g]``, the
     kinematic acceleration (m/s^2) of the tractor origin in the level heading frame; a back
     end applies ``Rz(heading)`` for the global frame."""
-    a = np.einsum("nij,nj->ni", level_from_tractor(roll_rad, pitch_rad), f_origin_mps2)
-    a[:, 2] -= gravity_mps2
-    return a
+    f = np.asarray(f_origin_mps2, dtype=float)
+    sr, cr, sp, cp = np.sin(roll_rad), np.cos(roll_rad), np.sin(pitch_rad), np.cos(pitch_rad)
+    y = cr * f[:, 1] - sr * f[:, 2]  # Rx(roll) f, then Ry(pitch) (level_from_tractor)
+    z = sr * f[:, 1] + cr * f[:, 2]
+    return np.stack([cp * f[:, 0] + sp * z, y, -sp * f[:, 0] + cp * z - gravity_mps2], -1)
 
 
 def euler_rates(omega_radps: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray
                 ) -> np.ndarray:
     """Eq. (8): body rates (N, 3) (rad/s, tractor axes) to [droll, dpitch, dyaw]/dt (rad/s)
     through eq. (9)'s matrix."""
-    return np.einsum("nij,nj->ni", euler_rate_matrix(roll_rad, pitch_rad), omega_radps)
+    w = np.asarray(omega_radps, dtype=float)
+    sr, cr, tp = np.sin(roll_rad), np.cos(roll_rad), np.tan(pitch_rad)
+    turn = sr * w[:, 1] + cr * w[:, 2]  # rows of euler_rate_matrix, written out
+    return np.stack([w[:, 0] + turn * tp, cr * w[:, 1] - sr * w[:, 2],
+                     turn / np.cos(pitch_rad)], -1)
 
 
 def yaw_rate(omega_radps: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray

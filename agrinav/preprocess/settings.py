@@ -28,16 +28,23 @@ class PreprocessSettings:
         radar_threshold_rel: ... plus this fraction of the speed.
         wheel_sign_deadband_mps: below this |wheel speed| (m/s) the radar keeps the last sign.
         max_imu_gap_s: an IMU gap longer than this is counted in the report, s.
+        standstill_speed_mps: below this |forward speed| (m/s) the tractor may be still ...
+        standstill_trim_s: ... once this long (s) after it last moved; the gyro's mean
+            over such samples is its bias (:mod:`.standstill`).
+        standstill_min_s: standstill time (s) needed before the bias estimate is used.
     """
 
     gravity_mps2: float = GRAVITY_MPS2
-    gyro_tau_s: float = 0.03
+    gyro_tau_s: float = 0.3
     speed_tau_s: float = 0.3
     attitude_omega_radps: float = 0.25
     attitude_zeta: float = 0.8
     attitude_prefilter_tau_s: float = 1.0
     radar_window: int = 21
-    radar_threshold_mps: float = 0.4
-    radar_threshold_rel: float = 0.08
+    radar_threshold_mps: float = 0.25
+    radar_threshold_rel: float = 0.05
     wheel_sign_deadband_mps: float = 0.05
     max_imu_gap_s: float = 0.5
+    standstill_speed_mps: float = 0.05
+    standstill_trim_s: float = 0.5
+    standstill_min_s: float = 1.0

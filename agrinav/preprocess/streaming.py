@@ -7,7 +7,8 @@ stepped; speeds are held causally in both), so for the same messages the output 
 ``build_stream`` except:
 
 - before the first speed message the IMU's acceleration compensation uses speed 0 (batch
-  holds the first speed back to the start of the run);
+  holds the first speed back to the start of the run); in both, no standstill (gyro bias)
+  is judged before it;
 - the source of that speed is chosen as messages arrive (wheel once one has been seen, else
   valid radar, else GPS), where batch chooses once for the whole run;
 - the IMU filters are designed for ``imu_rate_hz`` when given, else for the first IMU
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from agrinav.config import Calibration, ReceiverModel, VehicleConfig
-from agrinav.frames import geodetic_to_enu, resolve_crs
+from agrinav.frames import geodetic_to_enu, mounting_matrix, resolve_crs
 from agrinav.preprocess.attitude import (
     AttitudeFilterDesign,
     roll_pitch_from_gravity,
@@ -44,11 +45,10 @@ from agrinav.preprocess.gps import GPS_FIX, GPS_VEL, velocity_components
 from agrinav.preprocess.iir import lowpass1
 from agrinav.preprocess.imu import (
     accel_level,
-    case_to_tractor,
     euler_rates,
     mounting_rpy,
+    roll_pitch_from_unit_m,
     specific_force_at_origin,
-    tractor_roll_pitch_from_unit,
     yaw_rate,
 )
 from agrinav.preprocess.magnetometer import MAG
@@ -83,6 +83,11 @@ class _ImuFilters:
         self.t_prev: float | None = None
         self.w_prev = np.zeros(3)
         self.v_prev = 0.0
+        self.min_still = max(int(round(s.standstill_min_s / dt_s)), 1)
+        self.last_moving_t = -np.inf
+        self.n_still = 0
+        self.still_sum = np.zeros(3)
+        self.bias = np.zeros(3)
 
 
 class StreamingPreprocessor:
@@ -110,6 +115,7 @@ class StreamingPreprocessor:
         self.calibration = calibration
         self.s = settings or PreprocessSettings()
         self.mount = mounting_rpy(vehicle, calibration)
+        self._mt = mounting_matrix(self.mount).T  # row vectors: v_t = v_case @ M^T
         self.delay_s = receiver.course_delay_s
         if calibration is not None and calibration.magnetometer is not None:
             self.delay_s = calibration.magnetometer.course_delay_s
@@ -124,7 +130,7 @@ class StreamingPreprocessor:
         self._radar_ok: float | None = None
         self._gps_speed: float | None = None
         self._imu: _ImuFilters | None = None
-        self._imu_pending: tuple[float, Mapping[str, Any]] | None = None
+        self._imu_pending: tuple[float, Mapping[str, Any], float | None] | None = None
         self._imu_dt = None if imu_rate_hz is None else 1.0 / float(imu_rate_hz)
         self._mag_warned = False
 
@@ -242,11 +248,11 @@ class StreamingPreprocessor:
             self._radar_ok = signed
         return [SpeedRecord(t_s, signed, not bad, SpeedSource.RADAR)]
 
-    def _speed_now(self) -> float:
+    def _speed_now(self) -> float | None:
         for v in (self._wheel, self._radar_ok, self._gps_speed):
             if v is not None:
                 return v
-        return 0.0
+        return None
 
     # ------------------------------------------------------------------ IMU
 
@@ -254,7 +260,8 @@ class StreamingPreprocessor:
         if self._imu is None:
             if self._imu_dt is None:
                 if self._imu_pending is None:
-                    self._imu_pending = (t_s, dict(f))
+                    # held with the speed it saw, so that later messages do not leak in
+                    self._imu_pending = (t_s, dict(f), self._speed_now())
                     return []
                 self._imu_dt = t_s - self._imu_pending[0]
             self._imu = _ImuFilters(self._imu_dt, self.s)
@@ -262,17 +269,27 @@ class StreamingPreprocessor:
             if self._imu_pending is not None:
                 out = self._imu_sample(*self._imu_pending)
                 self._imu_pending = None
-            return out + self._imu_sample(t_s, f)
-        return self._imu_sample(t_s, f)
+            return out + self._imu_sample(t_s, f, self._speed_now())
+        return self._imu_sample(t_s, f, self._speed_now())
 
-    def _imu_sample(self, t_s: float, f: Mapping[str, Any]) -> list[Measurement]:
+    def _imu_sample(self, t_s: float, f: Mapping[str, Any], v_held: float | None
+                    ) -> list[Measurement]:
         st = self._imu
         assert st is not None
         s = self.s
-        f_t = case_to_tractor(np.asarray(f["accel_mps2"], float)[None, :], self.mount)
-        w_t = case_to_tractor(np.asarray(f["gyro_radps"], float)[None, :], self.mount)
+        f_t = np.asarray(f["accel_mps2"], float)[None, :] @ self._mt
+        w_raw = np.asarray(f["gyro_radps"], float)[None, :] @ self._mt
+        if v_held is not None:  # standstill gyro bias, as standstill.py does for a run
+            if abs(v_held) >= s.standstill_speed_mps:
+                st.last_moving_t = t_s
+            elif t_s - st.last_moving_t >= s.standstill_trim_s:
+                st.n_still += 1
+                st.still_sum += w_raw[0]
+                if st.n_still >= st.min_still:
+                    st.bias = st.still_sum / st.n_still
+        w_t = w_raw - st.bias
         w_s = st.gyro.step(w_t[0])
-        v = float(st.speed.step(self._speed_now()))
+        v = float(st.speed.step(0.0 if v_held is None else v_held))
         if st.t_prev is None:
             w_dot = np.zeros(3)
             v_dot = 0.0
@@ -294,15 +311,15 @@ class StreamingPreprocessor:
         if e is not None:
             e = np.asarray(e, dtype=float).reshape(-1)
             if e.shape == (3,) and np.all(np.isfinite(e)):
-                r_u, p_u = tractor_roll_pitch_from_unit(e[None, :], self.mount)
+                r_u, p_u = roll_pitch_from_unit_m(e[None, :], self._mt.T)
                 roll, pitch = float(r_u[0]), float(p_u[0])
         r1, p1 = np.array([roll]), np.array([pitch])
         a_lvl = accel_level(f_o, r1, p1, s.gravity_mps2)[0]
-        out: list[Measurement] = [ImuRecord(t_s, f_t[0], w_t[0], roll, pitch, a_lvl,
+        out: list[Measurement] = [ImuRecord(t_s, f_t[0], w_raw[0], roll, pitch, a_lvl,
                                             float(yaw_rate(w_t, r1, p1)[0]))]
         m = f.get("mag")
         if m is not None and np.asarray(m, dtype=float).shape == (3,):
-            m_t = case_to_tractor(np.asarray(m, dtype=float)[None, :], self.mount)
+            m_t = np.asarray(m, dtype=float)[None, :] @ self._mt
             if np.all(np.isfinite(m_t)):
                 out.extend(self._heading(t_s, m_t, r1, p1))
         return out
