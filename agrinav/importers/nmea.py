@@ -138,63 +138,63 @@ def nmea_checksum(body: str) -> int:
     return c
 
 
-def _num(s: str, what: str) -> float:
+def _num(s: str) -> float:
     if s == "":
         return math.nan
     try:
         v = float(s)
     except ValueError:
-        raise _Bad(f"unparsable number in {what}") from None
+        raise _Bad("unparsable number") from None
     if not math.isfinite(v):
-        raise _Bad(f"unparsable number in {what}")
+        raise _Bad("unparsable number")
     return v
 
 
-def _int(s: str, what: str) -> int:
+def _int(s: str) -> int:
     if s == "":
         return -1
     try:
         return int(s)
     except ValueError:
-        raise _Bad(f"unparsable number in {what}") from None
+        raise _Bad("unparsable number") from None
 
 
-def _tod_ns(s: str, what: str) -> int:
+def _tod_ns(s: str) -> int:
     """``hhmmss[.sss]`` -> nanoseconds since midnight."""
     head, _, frac = s.partition(".")
     if len(head) != 6 or not head.isdigit() or (frac and not frac.isdigit()):
-        raise _Bad(f"unparsable time in {what}")
+        raise _Bad("unparsable time")
     h, m, sec = int(head[:2]), int(head[2:4]), int(head[4:6])
     if h > 23 or m > 59 or sec > 60:
-        raise _Bad(f"unparsable time in {what}")
+        raise _Bad("unparsable time")
     frac_ns = int((frac + "000000000")[:9]) if frac else 0
     return ((h * 60 + m) * 60 + sec) * 1_000_000_000 + frac_ns
 
 
-def _angle(value: str, hemi: str, deg_digits: int, what: str) -> float:
+def _angle(value: str, hemi: str, deg_digits: int) -> float:
     """``(d)ddmm.mmmm`` plus hemisphere -> signed degrees."""
     if value == "" or hemi == "":
         return math.nan
     head, dot, frac = value.partition(".")
     if len(head) < deg_digits + 2 or not head.isdigit() or (frac and not frac.isdigit()):
-        raise _Bad(f"unparsable coordinate in {what}")
+        raise _Bad("unparsable coordinate")
     deg = int(head[:-2])
     minutes = float(head[-2:] + dot + frac)
     if minutes >= 60.0:
-        raise _Bad(f"unparsable coordinate in {what}")
+        raise _Bad("unparsable coordinate")
     out = deg + minutes / 60.0
     if hemi in ("S", "W"):
         out = -out
     elif hemi not in ("N", "E"):
-        raise _Bad(f"unparsable hemisphere in {what}")
+        raise _Bad("unparsable hemisphere")
     return out
 
 
-def _date_ordinal(day: int, month: int, year: int, what: str) -> int:
+def _date_ordinal(day: int, month: int, year: int) -> int:
     try:
         return _dt.date(year, month, day).toordinal()
     except ValueError:
-        raise _Bad(f"unparsable date in {what}") from None
+        raise _Bad("unparsable date") from None
 
 
 class _Decoder:
@@ -262,25 +262,25 @@ class _Decoder:
             self.skip(f"{kind}: wrong field count (expected {want})")
             return
         try:
-            getattr(self, "_" + kind.lower())(fields, f"{addr} line {self.lines}")
+            getattr(self, "_" + kind.lower())(fields)
         except _Bad as exc:
-            self.skip(f"{kind}: {exc}".replace(f" in {addr} line {self.lines}", ""))
+            self.skip(f"{kind}: {exc}")
             return
         self.sentences += 1
 
     # ---- one method per sentence type; each raises _Bad with the skip reason
 
-    def _gga(self, f: list[str], what: str) -> None:
+    def _gga(self, f: list[str]) -> None:
         if f[1] == "":
             raise _Bad("no fix (empty time)")
-        tod = _tod_ns(f[1], what)
-        quality = _int(f[6], what)
-        lat = _angle(f[2], f[3], 2, what)
-        lon = _angle(f[4], f[5], 3, what)
-        sats = _int(f[7], what)
-        hdop = _num(f[8], what)
-        alt = _num(f[9], what)
-        sep = _num(f[11], what)
+        tod = _tod_ns(f[1])
+        quality = _int(f[6])
+        lat = _angle(f[2], f[3], 2)
+        lon = _angle(f[4], f[5], 3)
+        sats = _int(f[7])
+        hdop = _num(f[8])
+        alt = _num(f[9])
+        sep = _num(f[11])
         ep = self.epoch_at(tod)
         ep.has_position_sentence = True
         if quality <= 0 or not (math.isfinite(lat) and math.isfinite(lon)):
@@ -290,21 +290,21 @@ class _Decoder:
         ep.lat_deg, ep.lon_deg, ep.alt_msl_m, ep.geoid_sep_m = lat, lon, alt, sep
         ep.fix_quality, ep.satellites, ep.hdop_gga = quality, sats, hdop
 
-    def _rmc(self, f: list[str], what: str) -> None:
+    def _rmc(self, f: list[str]) -> None:
         if f[1] == "":
             raise _Bad("no fix (empty time)")
-        tod = _tod_ns(f[1], what)
+        tod = _tod_ns(f[1])
         ep = self.epoch_at(tod)
         ep.has_position_sentence = True
         if f[9]:
             d = f[9]
             if len(d) != 6 or not d.isdigit():
-                raise _Bad(f"unparsable date in {what}")
+                raise _Bad("unparsable date")
             yy = int(d[4:6])
             ep.date_ordinal = _date_ordinal(int(d[:2]), int(d[2:4]),
-                                            2000 + yy if yy < 80 else 1900 + yy, what)
-        speed = _num(f[7], what) * KNOT_MPS
-        course = _num(f[8], what)
+                                            2000 + yy if yy < 80 else 1900 + yy)
+        speed = _num(f[7]) * KNOT_MPS
+        course = _num(f[8])
         mode = f[12] if len(f) > 12 else ""
         valid = f[2] == "A" and mode != "N"
         ep.rmc_valid = valid
@@ -312,12 +312,12 @@ class _Decoder:
             raise _Bad("no fix (status V)")
         ep.speed_rmc_mps, ep.course_rmc_deg = speed, course
 
-    def _vtg(self, f: list[str], what: str) -> None:
+    def _vtg(self, f: list[str]) -> None:
         if self.cur is None:
             raise _Bad("no epoch time yet")
-        course = _num(f[1], what)
-        knots = _num(f[5], what)
-        kmh = _num(f[7], what)
+        course = _num(f[1])
+        knots = _num(f[5])
+        kmh = _num(f[7])
         speed = knots * KNOT_MPS if math.isfinite(knots) else kmh / 3.6
         mode = f[9] if len(f) > 9 else ""
         ep = self.cur
@@ -326,29 +326,29 @@ class _Decoder:
             raise _Bad("no fix (mode N)")
         ep.speed_vtg_mps, ep.course_vtg_deg = speed, course
 
-    def _gsa(self, f: list[str], what: str) -> None:
+    def _gsa(self, f: list[str]) -> None:
         if self.cur is None:
             raise _Bad("no epoch time yet")
-        fix_type = _int(f[2], what)
-        hdop = _num(f[16], what)
-        vdop = _num(f[17], what)
+        fix_type = _int(f[2])
+        hdop = _num(f[16])
+        vdop = _num(f[17])
         if fix_type < 2:
             raise _Bad("no fix (fix type 1)")
         self.cur.hdop_gsa, self.cur.vdop = hdop, vdop
 
-    def _gst(self, f: list[str], what: str) -> None:
+    def _gst(self, f: list[str]) -> None:
         if f[1] == "":
             raise _Bad("no time")
-        ep = self.epoch_at(_tod_ns(f[1], what))
-        ep.sigma_north_m = _num(f[6], what)
-        ep.sigma_east_m = _num(f[7], what)
-        ep.sigma_up_m = _num(f[8], what)
+        ep = self.epoch_at(_tod_ns(f[1]))
+        ep.sigma_north_m = _num(f[6])
+        ep.sigma_east_m = _num(f[7])
+        ep.sigma_up_m = _num(f[8])
 
-    def _zda(self, f: list[str], what: str) -> None:
+    def _zda(self, f: list[str]) -> None:
         if f[1] == "" or f[2] == "" or f[3] == "" or f[4] == "":
             raise _Bad("no time or date")
-        tod = _tod_ns(f[1], what)
-        ordinal = _date_ordinal(_int(f[2], what), _int(f[3], what), _int(f[4], what), what)
+        tod = _tod_ns(f[1])
+        ordinal = _date_ordinal(_int(f[2]), _int(f[3]), _int(f[4]))
         self.epoch_at(tod).date_ordinal = ordinal
 
 
