@@ -14,11 +14,12 @@ from agrinav.console import EXIT_FAILED, EXIT_OK, Progress, summary, warn
 from agrinav.errors import InputError
 from compare.backends import BACKENDS
 from compare.metrics import DEFAULT_SIGMA_S
+from compare.runner import Comparison
 
 DEFAULT_BACKENDS = BACKENDS
 
 
-def _backend_list(values: list[str]) -> list[str]:
+def backend_list(values: list[str]) -> list[str]:
     names = [n.strip() for v in values for n in v.split(",") if n.strip()]
     for n in names:
         if n not in BACKENDS:
@@ -72,7 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
-    backends = _backend_list(args.backends)
+    backends = backend_list(args.backends)
     _positive("--sigma", args.sigma)
     _positive("--lag", args.lag)
     _positive("--duration", args.duration)
@@ -109,7 +110,11 @@ def _single(args: argparse.Namespace, backends: list[str]) -> int:
     return EXIT_OK if all(r.ok for r in cmp.results) else EXIT_FAILED
 
 
-def single_summary(cmp, report_html: Path) -> str:
+def _pct(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:+.1f}%"
+
+
+def single_summary(cmp: Comparison, report_html: Path) -> str:
     """The one-line summary of a single-run comparison."""
     parts = []
     for r in cmp.results:
@@ -121,8 +126,8 @@ def single_summary(cmp, report_html: Path) -> str:
         elif r.name == "gps":
             parts.append(f"gps abs {sc.absolute.cep95_m:.2f} m")
         else:
-            parts.append(f"{r.name} abs {sc.abs_improvement_pct:+.1f}% rel "
-                         f"{sc.rel_improvement_pct:+.1f}%")
+            parts.append(f"{r.name} abs {_pct(sc.abs_improvement_pct)} rel "
+                         f"{_pct(sc.rel_improvement_pct)}")
     return (f"compared {cmp.run} ({cmp.duration_s:.0f} s, sigma {cmp.sigma_s:g} s): "
             f"{', '.join(parts)}; report {report_html}")
 

@@ -141,3 +141,24 @@ def fake_backends(monkeypatch, drive):
 def drive_maker():
     """:func:`make_drive` for tests that need their own variant."""
     return make_drive
+
+
+@pytest.fixture(scope="session")
+def sim_run(tmp_path_factory):
+    """A short simulated parallel-ii run (120 s, seed 0) with its RTK reference."""
+    from agrinav.sim import simulate, write_simulation
+
+    path = tmp_path_factory.mktemp("sim") / "parallel-ii.mcap"
+    return write_simulation(path, simulate("parallel-ii", 120.0, seed=0))
+
+
+@pytest.fixture(scope="session")
+def sim_run_no_reference(sim_run, tmp_path_factory):
+    """The same run without /reference/fix and /sim/truth."""
+    from agrinav.runformat import read_run, write_run
+
+    run = read_run(sim_run)
+    keep = [c for t, c in run.topics.items() if t not in ("/reference/fix", "/sim/truth")]
+    path = tmp_path_factory.mktemp("sim") / "no-ref.mcap"
+    meta = {k: v for k, v in run.metadata.items() if k != "agrinav.vehicle"}
+    return write_run(path, keep, run.vehicle, meta)

@@ -16,7 +16,7 @@ def test_metrics_json_has_the_issue_shape(fake_backends, tmp_path):
     d = fake_backends
     cmp = compare_stream(d.stream, d.reference, ["gps", "ekf", "ekf-smooth"], "drive",
                          sigma_s=120.0)
-    files = write_report(cmp, tmp_path / "out")
+    files = write_report(cmp, tmp_path / "out", figures=False)
     doc = json.loads(files.metrics_json.read_text())
     assert doc["run"] == "drive" and doc["relative_sigma_s"] == 120.0
     assert doc["duration_s"] > 290
