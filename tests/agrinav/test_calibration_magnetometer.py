@@ -120,6 +120,7 @@ def calibration_run(tmp_path_factory):
 
 
 def test_cli_recovers_the_simulated_delay_and_distortion(calibration_run, tmp_path, capsys):
+    from agrinav.frames import mounting_matrix
     from agrinav.preprocess.build import build_stream
     from agrinav.runformat import read_run
 
@@ -139,9 +140,19 @@ def test_cli_recovers_the_simulated_delay_and_distortion(calibration_run, tmp_pa
                     np.unwrap(truth["euler_rad"][:, 2]))
     err = _rms_deg(stream.mag_heading.heading_rad - yaw)
     assert err < 2.0
-    # uncalibrated (identity) the heading is far off: the fit did the work
-    from agrinav.frames import mounting_matrix
+    # as good as the simulator's true distortion (in tractor axes) would do: what is left
+    # is the tilt compensation with the unit's lagged roll/pitch (x tan(74.5 deg))
+    from agrinav.config import Calibration
 
+    rm = mounting_matrix(run.vehicle.imu_mounting_rpy_rad)
+    soft = np.array(json.loads(sim["mag_soft_iron"]))
+    oracle = MagCalibration(
+        hard_iron=tuple(rm @ np.array(json.loads(sim["mag_hard_iron"]))),
+        soft_iron=tuple(map(tuple, rm @ np.linalg.inv(soft) @ rm.T)),
+        heading_offset_rad=-float(sim["mag_declination_rad"]))
+    best = build_stream(run, calibration=Calibration(magnetometer=oracle)).mag_heading
+    assert err < _rms_deg(best.heading_rad - yaw) + 0.5
+    # uncalibrated (identity) the heading is far off: the fit did the work
     imu = run["/imu"]
     t_imu = (imu.t_ns - stream.t0_ns) * 1e-9
     m_t = imu["mag"] @ mounting_matrix(run.vehicle.imu_mounting_rpy_rad).T
