@@ -70,3 +70,30 @@ def test_no_hitch_is_an_input_error():
                       np.zeros(1), np.zeros((1, 2)))
     with pytest.raises(InputError, match="hitch"):
         implement_track(traj, _stream(None))
+
+
+def test_against_the_simulator_truth():
+    sim_run = pytest.importorskip("agrinav.sim.run")
+    sim = sim_run.simulate("around-field", 300.0, seed=4)
+    tr = sim.topics["/sim/truth"]
+    yaw = tr["euler_rad"][:, 2]
+    # with the true pose and the true hitch angle: the simulator's working point (its
+    # height is the terrain's there, ours the tractor origin's)
+    out = working_point_enu(tr["pos_enu_m"], yaw, tr["hitch_angle_rad"], sim.vehicle.hitch)
+    truth = tr["implement_pos_enu_m"]
+    np.testing.assert_allclose(out[:, :2], truth[:, :2], atol=1e-3)
+    assert np.max(np.abs(out[:, 2] - truth[:, 2])) < 0.5
+    # through the stream: the measured (noisy, 10 Hz) hitch angle interpolated
+    from agrinav.preprocess import build_stream
+    from agrinav.runformat import ReadReport, Run
+
+    stream = build_stream(Run("s", sim.vehicle, sim.topics, {}, ReadReport()),
+                          receiver=sim.receiver)
+    t = (tr.t_ns - stream.t0_ns) * 1e-9
+    traj = Trajectory("truth", stream.t0_ns, stream.crs, t, tr["pos_enu_m"],
+                      tr["vel_enu_mps"], yaw, np.zeros((len(tr), 2)))
+    err = np.hypot(*(implement_track(traj, stream)[:, :2] - truth[:, :2]).T)
+    assert np.percentile(err, 95) < 0.05  # 5 mrad angle noise x 4 m
+    # ignoring the hitch angle would be metres off in the turns
+    straight = working_point_enu(tr["pos_enu_m"], yaw, np.zeros(len(tr)), sim.vehicle.hitch)
+    assert np.max(np.hypot(*(straight[:, :2] - truth[:, :2]).T)) > 1.0

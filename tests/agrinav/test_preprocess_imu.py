@@ -146,3 +146,20 @@ def test_complementary_parts_sum_to_one_and_reject_gyro_bias():
     r, _ = estimate_roll_pitch(np.zeros((n, 3)), noisy, design)
     acc_only, _ = roll_pitch_from_gravity(noisy)
     assert np.std(r[5000:] - 0.05) < 0.1 * np.std(acc_only[5000:] - 0.05)
+
+
+def test_written_out_forms_match_the_matrices():
+    from agrinav.frames import euler_rate_matrix, level_from_tractor
+    from agrinav.preprocess.imu import cross, euler_rates
+
+    rng = np.random.default_rng(9)
+    n = 40
+    roll, pitch = rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n)
+    w, f = rng.normal(0, 1, (n, 3)), rng.normal(0, 5, (n, 3))
+    np.testing.assert_allclose(euler_rates(w, roll, pitch),
+                               np.einsum("nij,nj->ni", euler_rate_matrix(roll, pitch), w),
+                               atol=1e-12)
+    np.testing.assert_allclose(yaw_rate(w, roll, pitch), euler_rates(w, roll, pitch)[:, 2])
+    lvl = np.einsum("nij,nj->ni", level_from_tractor(roll, pitch), f) - [0.0, 0.0, G]
+    np.testing.assert_allclose(accel_level(f, roll, pitch, G), lvl, atol=1e-12)
+    np.testing.assert_allclose(cross(w, f), np.cross(w, f), atol=1e-12)
