@@ -58,6 +58,10 @@ class EkfConfig:
         gps_max_consecutive_rejects: after this many GPS fixes in a row were gated out, the
             next one is accepted without the gate (the filter, not the receiver, is lost).
         output_rate_hz: rate of the batch trajectory and of streaming estimates, Hz.
+        epoch_merge_s: batch mode: measurements whose times follow each other by less than
+            this are processed as one epoch at the latest of their times (wheel and radar
+            a few ms apart: one predict instead of two; the time shift moves a 3 m/s tractor
+            by about a centimetre), s; 0 disables.
         dead_reckoning_after_s: an estimate is dead reckoning when no GPS fix was used for
             this long, s.
         imu_gap_s: an IMU sample older than this is not held over a gap (zero input), s.
@@ -97,6 +101,7 @@ class EkfConfig:
     gate_heading: float | None = 0.9999
     gps_max_consecutive_rejects: int = 5
     output_rate_hz: float = 10.0
+    epoch_merge_s: float = 0.005
     dead_reckoning_after_s: float = 2.5
     imu_gap_s: float = 0.5
     init_vel_sigma_mps: float = 0.5

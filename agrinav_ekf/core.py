@@ -13,18 +13,24 @@ from agrinav.frames import wrap_angle
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.model import (
     PSI,
-    ColoredDiscretizer,
+    SegmentModel,
     StateLayout,
     h_course_from_velocity,
     h_forward_speed,
     h_gps_position,
     h_gps_velocity,
     h_heading,
-    predict_mean,
     process_noise,
-    transition,
 )
-from agrinav_ekf.update import chi2_gate, ensure_pd, innovation, joseph_update
+from agrinav_ekf.update import (
+    chi2_gate,
+    ensure_pd,
+    innovation,
+    inv3,
+    joseph_known_gain,
+    joseph_update,
+    nis3,
+)
 
 _SPEED_Z = np.zeros(3)
 
@@ -177,14 +183,19 @@ class EkfCore:
         self.last_gps_s = init.t_s
         self.gps_rejects = 0
         self.counts = UpdateCounts()
-        self.disc = ColoredDiscretizer(layout.colored, config.colored_exact_phi)
         self.q_pos = np.square(np.asarray(config.q_pos_m, dtype=float))
         self.q_vel = np.square(np.asarray(config.q_vel_mps, dtype=float))
         self.q_psi = config.q_heading_rad**2
+        self.segments = SegmentModel(layout, self.q_pos, self.q_vel, self.q_psi,
+                                     config.colored_exact_phi)
         c = config
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
         self.r_wheel = np.eye(3) * c.r_wheel_mps**2
         self.r_radar = np.eye(3) * c.r_radar_mps**2
+        iw, ir = 1.0 / c.r_wheel_mps**2, 1.0 / c.r_radar_mps**2
+        self.fuse_w = (iw / (iw + ir), ir / (iw + ir))
+        self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
+        self.var_fused = 1.0 / (iw + ir)
         self.gate_pos = chi2_gate(c.gate_gps_position, 3)
         self.gate_vel = chi2_gate(c.gate_gps_velocity, 2)
         self.gate_speed = chi2_gate(c.gate_speed, 3)
@@ -195,38 +206,42 @@ class EkfCore:
                 ) -> None:
         """Propagate over a segment of ``t_s`` seconds with the given input increments
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
-        lay = self.layout
-        phi_dx, phi_dy, qd_dx, qd_dy = self.disc(t_s)
-        f = transition(self.x, t_s, dv_mps, dp_m, phi_dx, phi_dy, lay)
-        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy, lay)
-        self.x = predict_mean(self.x, t_s, dpsi_rad, dv_mps, dp_m, phi_dx, phi_dy, lay)
-        self.x[PSI] = (self.x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
-        p = f @ self.p @ f.T + q
-        self.p = 0.5 * (p + p.T)
+        x, f, q0 = self.segments.step(self.x, t_s, dpsi_rad, dv_mps, dp_m)
+        x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        self.x = x
+        p = self.p
+        p[PSI, PSI] += 0.5 * self.q_psi * t_s  # the start half of the heading noise
+        # symmetric up to rounding; symmetrized with the periodic PD check in _apply
+        self.p = f @ p @ f.T + q0
         self.t_s += t_s
 
     def segment_model(self, x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
         """Transition and process noise of one segment linearized at ``x`` (for RTS)."""
-        phi_dx, phi_dy, qd_dx, qd_dy = self.disc(t_s)
-        f = transition(x, t_s, dv_mps, dp_m, phi_dx, phi_dy, self.layout)
-        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
-                          self.layout)
-        return f, q
+        _, f, _ = self.segments.step(x, t_s, 0.0, dv_mps, dp_m)
+        phi_dx, phi_dy, qd_dx, qd_dy = self.segments.disc(t_s)
+        return f, process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
+                                self.layout)
 
     # ---------------------------------------------------------------- updates
-    def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
-               gate: float) -> bool:
-        res = joseph_update(self.x, self.p, resid, h, r, gate)
+    def _apply(self, kind: str | None, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
+               gate: float, pht: np.ndarray | None = None, s: np.ndarray | None = None
+               ) -> bool:
+        res = joseph_update(self.x, self.p, resid, h, r, gate, pht, s)
         if not res.accepted:
-            self.counts.bump("rejected", kind)
+            if kind is not None:
+                self.counts.bump("rejected", kind)
             return False
         self.x, self.p = res.x, res.p
-        self.counts.bump("accepted", kind)
-        self._n_updates += 1
-        if self._n_updates % 256 == 0 or not np.all(np.diag(self.p) > 0):
-            self.p = ensure_pd(self.p)
+        if kind is not None:
+            self.counts.bump("accepted", kind)
+        self._after_update()
         return True
+
+    def _after_update(self) -> None:
+        self._n_updates += 1
+        if self._n_updates % 64 == 0 or not self.p[0, 0] > 0:
+            self.p = ensure_pd(self.p)
 
     def gps_position(self, pos_enu_m: np.ndarray, hdop: float, vdop: float, age_s: float,
                      roll_rad: float, pitch_rad: float) -> bool:
@@ -292,6 +307,42 @@ class EkfCore:
             self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed)
         else:
             self._apply("wheel", z - z_pred, h, self.r_wheel, self.gate_speed)
+
+    def speeds(self, wheel_mps: float, radar_mps: float, roll_rad: float, pitch_rad: float
+               ) -> None:
+        """Wheel and radar speeds of the same instant, m/s. Each is gated on its own; the
+        two that pass are fused by inverse-variance weight into one 3-row update, which is
+        exactly the joint update (same H, diagonal R) at a third of the cost."""
+        z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
+        pht = self.p @ h.T
+        hph = h @ pht
+        zp = z_pred.tolist()
+        rw = [wheel_mps - zp[0], -zp[1], -zp[2]]
+        rr = [radar_mps - zp[0], -zp[1], -zp[2]]
+        m = hph.tolist()
+        vw, vr = self.var_wheel, self.var_radar
+        sw = [[m[0][0] + vw, m[0][1], m[0][2]], [m[1][0], m[1][1] + vw, m[1][2]],
+              [m[2][0], m[2][1], m[2][2] + vw]]
+        sr = [[m[0][0] + vr, m[0][1], m[0][2]], [m[1][0], m[1][1] + vr, m[1][2]],
+              [m[2][0], m[2][1], m[2][2] + vr]]
+        ok_w = nis3(sw, rw) <= self.gate_speed
+        ok_r = nis3(sr, rr) <= self.gate_speed
+        if ok_w or ok_r:
+            if ok_w and ok_r:
+                fw, fr = self.fuse_w
+                resid = [fw * rw[i] + fr * rr[i] for i in range(3)]
+                var = self.var_fused
+                sv = [[m[0][0] + var, m[0][1], m[0][2]], [m[1][0], m[1][1] + var, m[1][2]],
+                      [m[2][0], m[2][1], m[2][2] + var]]
+            elif ok_w:
+                resid, var, sv = rw, vw, sw
+            else:
+                resid, var, sv = rr, vr, sr
+            self.x, self.p = joseph_known_gain(self.x, self.p, np.array(resid), h, pht,
+                                               np.array(inv3(sv)), var)
+            self._after_update()
+        for ok, kind in ((ok_w, "wheel"), (ok_r, "radar")):
+            self.counts.bump("accepted" if ok else "rejected", kind)
 
     def magnetometer(self, heading_rad: float) -> None:
         """Calibrated magnetometer heading, rad (ENU)."""

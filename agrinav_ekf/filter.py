@@ -19,7 +19,15 @@ from agrinav.stream import MeasurementStream
 from agrinav.trajectory import Trajectory
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
-from agrinav_ekf.model import ColoredNoise, StateLayout, cumulative_inputs, segment_increments
+from agrinav_ekf.model import (
+    NAV,
+    PSI,
+    ColoredNoise,
+    Increments,
+    StateLayout,
+    cumulative_inputs,
+    segment_increments,
+)
 
 GPS_POS, GPS_VEL, WHEEL, RADAR, MAG = range(5)
 KIND_NAMES = ("gps_position", "gps_velocity", "wheel", "radar", "magnetometer")
@@ -178,33 +186,36 @@ def _start(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig,
 
 @dataclass(frozen=True)
 class ForwardPass:
-    """What the forward filter produced, at every node (measurement epoch or output time).
+    """What the forward filter produced at every node (a measurement epoch).
 
     Attributes:
         node_t_s: (M,) node times, s since t0.
-        x_post, p_post: (M, n), (M, n, n) state after the node's updates (``p_post`` only
-            when kept for smoothing, else None).
-        x_prior: (M, n) state predicted to the node, before its updates (when kept).
+        x_post: (M, n) state after the node's updates.
+        p_nav_post: (M, 7, 7) covariance of (p, v, psi) after the node's updates.
+        last_gps_s: (M,) time of the last GPS fix used at each node, s.
+        p_post, x_prior: (M, n, n) full covariance after, (M, n) state before the node's
+            updates; only when kept for smoothing, else None.
         dt_s, dpsi_rad, dv_mps, dp_m: increments of the segment ending at each node (index
             0 unused).
-        out_idx: node indices of the output times.
-        out_x, out_sigma_en_m, out_dr: states, sigmas and dead-reckoning flags there.
+        out_t_s: (K,) output times, s; out_node: (K,) node each is predicted from;
+            out_inc: the increments from that node to the output time.
         counts: accepted/gated/skipped tallies.
         init: the initial state.
     """
 
     node_t_s: np.ndarray
-    x_post: np.ndarray | None
+    x_post: np.ndarray
+    p_nav_post: np.ndarray
+    last_gps_s: np.ndarray
     p_post: np.ndarray | None
     x_prior: np.ndarray | None
     dt_s: np.ndarray
     dpsi_rad: np.ndarray
     dv_mps: np.ndarray
     dp_m: np.ndarray
-    out_idx: np.ndarray
-    out_x: np.ndarray
-    out_sigma_en_m: np.ndarray
-    out_dr: np.ndarray
+    out_t_s: np.ndarray
+    out_node: np.ndarray
+    out_inc: Increments
     counts: UpdateCounts
     init: InitialState
 
@@ -229,14 +240,26 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     k1 = math.floor(t_end * rate + 1e-9)
     out_t = np.arange(k0, k1 + 1) / rate
     out_t = out_t[(out_t >= t_init) & (out_t <= t_end)]
-    nodes = np.unique(np.concatenate([[t_init], ev.t_s, out_t]))
+    # epochs: runs of measurement times closer than epoch_merge_s share one node, at the
+    # latest of their times; within a node, events go by kind (wheel then radar: fused)
+    if ev.t_s.size:
+        new_node = np.concatenate([[True], np.diff(ev.t_s) > cfg.epoch_merge_s])
+        cluster = np.cumsum(new_node) - 1
+        last = np.concatenate([np.flatnonzero(new_node)[1:] - 1, [ev.t_s.size - 1]])
+        nodes = np.concatenate([[t_init], ev.t_s[last]])
+        order = np.lexsort((ev.kind, cluster))
+        ev = _Events(ev.t_s[order], ev.kind[order], ev.row[order])
+        ev_node = cluster[order] + 1
+    else:
+        ev_node = np.zeros(0, dtype=np.int64)
+        nodes = np.array([t_init])
 
-    # time grid: every node and every IMU sample, from a little before the start (the GPS
-    # course delay looks back) to the end; the IMU input is held over each step
+    # time grid: every node, output time and IMU sample, from a little before the start
+    # (the GPS course delay looks back) to the end; the IMU input is held over each step
     delay = stream.gps_vel.delay_s if stream.gps_vel is not None else 0.0
     t_grid0 = t_init - max(delay, 0.0) - 1.0
     tin = imu.t_s[(imu.t_s > t_grid0) & (imu.t_s < t_end)]
-    grid = np.unique(np.concatenate([[t_grid0], tin, nodes]))
+    grid = np.unique(np.concatenate([[t_grid0], tin, nodes, out_t]))
     held = imu.held(grid[:-1], cfg.imu_gap_s)
     ok = held >= 0
     hi = np.maximum(held, 0)
@@ -250,9 +273,10 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     dpsi = np.concatenate([[0.0], seg.dpsi_rad])
     dv = np.vstack([np.zeros((1, 3)), seg.dv_mps])
     dp = np.vstack([np.zeros((1, 3)), seg.dp_m])
+    out_node = np.searchsorted(nodes, out_t, side="right") - 1
+    out_inc = segment_increments(w, a, pa, grid, ni[out_node], np.searchsorted(grid, out_t))
 
-    # per-event auxiliaries, vectorized: node index, attitude, GPS delay increments
-    ev_node = np.searchsorted(nodes, ev.t_s)
+    # per-event auxiliaries, vectorized: attitude (at the event's own time), GPS delay
     roll, pitch = imu.attitude(ev.t_s)
     delay_dv = np.zeros((ev.t_s.size, 2))
     delay_dpsi = np.zeros(ev.t_s.size)
@@ -271,66 +295,96 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     core = EkfCore(cfg, layout, stream.vehicle, init)
     core.counts = counts
     n = layout.n
-    is_out = np.zeros(m, dtype=bool)
-    out_idx = np.searchsorted(nodes, out_t)
-    is_out[out_idx] = True
-    out_x = np.zeros((out_idx.size, n))
-    out_sig = np.zeros((out_idx.size, 2))
-    out_dr = np.zeros(out_idx.size, dtype=bool)
-    x_post = np.zeros((m, n)) if keep else None
+    x_post = np.zeros((m, n))
+    p_nav = np.zeros((m, NAV, NAV))
+    last_gps = np.zeros(m)
     x_prior = np.zeros((m, n)) if keep else None
     p_post = np.zeros((m, n, n)) if keep else None
 
+    dv_l, dp_l = dv.tolist(), dp.tolist()
     g, v, wh, ra, mg = stream.gps_pos, stream.gps_vel, stream.wheel, stream.radar, \
         stream.mag_heading
     kinds = ev.kind.tolist()
     rows = ev.row.tolist()
     ev_node_l = ev_node.tolist()
     roll_l, pitch_l = roll.tolist(), pitch.tolist()
+    wh_v = wh.speed_mps.tolist() if wh is not None else []
+    ra_v = ra.speed_mps.tolist() if ra is not None else []
     ne = len(kinds)
     e = 0
-    o = 0
     for j in range(m):  # per node: one closed-form predict, then that node's updates
         if j:
-            core.predict(dt_s[j], dpsi[j], dv[j], dp[j])
+            core.predict(dt_s[j], dpsi[j], dv_l[j], dp_l[j])
             core.t_s = float(nodes[j])
         if keep:
             x_prior[j] = core.x
         while e < ne and ev_node_l[e] == j:
             k, r = kinds[e], rows[e]
-            if k == GPS_POS:
+            if k == WHEEL:
+                if e + 1 < ne and kinds[e + 1] == RADAR and ev_node_l[e + 1] == j:
+                    core.speeds(wh_v[r], ra_v[rows[e + 1]], roll_l[e], pitch_l[e])
+                    e += 1
+                else:
+                    core.speed(wh_v[r], False, roll_l[e], pitch_l[e])
+            elif k == RADAR:
+                core.speed(ra_v[r], True, roll_l[e], pitch_l[e])
+            elif k == GPS_POS:
                 core.gps_position(g.pos_enu_m[r], float(g.hdop[r]), float(g.vdop[r]),
                                   float(g.age_s[r]), roll_l[e], pitch_l[e])
-            elif k == WHEEL:
-                core.speed(float(wh.speed_mps[r]), False, roll_l[e], pitch_l[e])
-            elif k == RADAR:
-                core.speed(float(ra.speed_mps[r]), True, roll_l[e], pitch_l[e])
             elif k == GPS_VEL:
                 core.gps_velocity(v.vel_en_mps[r], float(v.speed_mps[r]),
                                   float(v.course_rad[r]), delay_dv[e], float(delay_dpsi[e]))
             else:
                 core.magnetometer(float(mg.heading_rad[r]))
             e += 1
+        x_post[j] = core.x
+        p_nav[j] = core.p[:NAV, :NAV]
+        last_gps[j] = core.last_gps_s
         if keep:
-            x_post[j] = core.x
             p_post[j] = core.p
-        if is_out[j]:
-            out_x[o] = core.x
-            out_sig[o] = core.sigma_en_m()
-            out_dr[o] = core.dead_reckoning()
-            o += 1
-    fp = ForwardPass(nodes, x_post, p_post, x_prior, dt_s, dpsi, dv, dp, out_idx, out_x,
-                     out_sig, out_dr, counts, init)
+    fp = ForwardPass(nodes, x_post, p_nav, last_gps, p_post, x_prior, dt_s, dpsi, dv, dp,
+                     out_t, out_node, out_inc, counts, init)
     return fp, core
 
 
-def trajectory_of(name: str, stream: MeasurementStream, t_s: np.ndarray, x: np.ndarray,
-                  sigma_en_m: np.ndarray, dead_reckoning: np.ndarray) -> Trajectory:
-    """A :class:`Trajectory` from states (K, n) at times (K,)."""
-    psi = (x[:, 6] + np.pi) % (2.0 * np.pi) - np.pi
-    return Trajectory(name, stream.t0_ns, stream.crs, np.asarray(t_s, dtype=float),
-                      x[:, 0:3].copy(), x[:, 3:6].copy(), psi, sigma_en_m,
-                      None, dead_reckoning)
+def predict_outputs(x: np.ndarray, p_nav: np.ndarray, inc: Increments, q_pos: np.ndarray,
+                    q_vel: np.ndarray, q_psi: float) -> tuple[np.ndarray, np.ndarray]:
+    """States (K, 7) and East/North sigmas (K, 2), m, predicted from node states ``x``
+    (K, n) with (p, v, psi) covariances ``p_nav`` (K, 7, 7) over the increments ``inc``
+    (vectorized :func:`~agrinav_ekf.model.predict_mean` and the p rows of F P F^T + Q)."""
+    t = inc.t_s
+    psi = x[:, PSI]
+    c, s = np.cos(psi), np.sin(psi)
+    dp, dv = inc.dp_m, inc.dv_mps
+    out = x[:, :NAV].copy()
+    out[:, 0] += x[:, 3] * t + c * dp[:, 0] - s * dp[:, 1]
+    out[:, 1] += x[:, 4] * t + s * dp[:, 0] + c * dp[:, 1]
+    out[:, 2] += x[:, 5] * t + dp[:, 2]
+    out[:, 3] += c * dv[:, 0] - s * dv[:, 1]
+    out[:, 4] += s * dv[:, 0] + c * dv[:, 1]
+    out[:, 5] += dv[:, 2]
+    out[:, PSI] = (psi + inc.dpsi_rad + np.pi) % (2.0 * np.pi) - np.pi
+    k = x.shape[0]
+    f = np.zeros((k, 2, NAV))
+    f[:, 0, 0] = f[:, 1, 1] = 1.0
+    f[:, 0, 3] = f[:, 1, 4] = t
+    col = np.column_stack([-s * dp[:, 0] - c * dp[:, 1], c * dp[:, 0] - s * dp[:, 1]])
+    f[:, 0, PSI], f[:, 1, PSI] = col[:, 0], col[:, 1]
+    var = np.einsum("kij,kjl,kil->ki", f, p_nav, f)
+    var += (q_pos[None, :2] * t[:, None] + q_vel[None, :2] * (t**3)[:, None] / 3.0
+            + q_psi * t[:, None] / 5.0 * col**2)
+    return out, np.sqrt(np.maximum(var, 0.0))
+
+
+def trajectory_of(name: str, stream: MeasurementStream, fp: ForwardPass, core: EkfCore,
+                  x_nodes: np.ndarray, p_nav_nodes: np.ndarray) -> Trajectory:
+    """The trajectory at the output times, predicted from the given node states."""
+    j = fp.out_node
+    out, sig = predict_outputs(x_nodes[j], p_nav_nodes[j], fp.out_inc, core.q_pos,
+                               core.q_vel, core.q_psi)
+    dr = fp.out_t_s - fp.last_gps_s[j] > core.cfg.dead_reckoning_after_s
+    return Trajectory(name, stream.t0_ns, stream.crs, fp.out_t_s.copy(), out[:, 0:3].copy(),
+                      out[:, 3:6].copy(), out[:, PSI].copy(), sig, None, dr)
 
 
 class EkfBackend:
@@ -339,6 +393,9 @@ class EkfBackend:
     Args:
         smooth: add a Rauch-Tung-Striebel backward pass (``ekf-smooth``).
         config: tuning (default: the paper's values).
+
+    The trajectory is given at ``config.output_rate_hz``: each output is the state of the
+    last measurement epoch at or before it, predicted to the output time.
     """
 
     def __init__(self, smooth: bool = False, config: EkfConfig | None = None) -> None:
@@ -348,14 +405,12 @@ class EkfBackend:
         self.last_counts: UpdateCounts | None = None
 
     def run(self, stream: MeasurementStream) -> Trajectory:
-        """Estimate the whole run; output at ``config.output_rate_hz``."""
+        """Estimate the whole run."""
         fp, core = forward_pass(stream, self.config, keep=self.smooth)
         self.last_counts = fp.counts
         if not self.smooth:
-            return trajectory_of(self.name, stream, fp.node_t_s[fp.out_idx], fp.out_x,
-                                 fp.out_sigma_en_m, fp.out_dr)
+            return trajectory_of(self.name, stream, fp, core, fp.x_post, fp.p_nav_post)
         from agrinav_ekf.smoother import rts_smooth
 
-        xs, sig = rts_smooth(fp, core)
-        return trajectory_of(self.name, stream, fp.node_t_s[fp.out_idx], xs[fp.out_idx],
-                             sig[fp.out_idx], fp.out_dr)
+        xs, ps_nav = rts_smooth(fp, core)
+        return trajectory_of(self.name, stream, fp, core, xs, ps_nav)

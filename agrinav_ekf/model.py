@@ -22,7 +22,8 @@ Measurement functions, eq. (15), each returning the predicted measurement and it
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -61,29 +62,28 @@ class ColoredNoise:
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Where each part of the state sits; ``colored`` None means the white-noise filter."""
+    """Where each part of the state sits; ``colored`` None means the white-noise filter.
+
+    Attributes (derived): ``n_dx``, ``n_dy`` the colored-noise orders, ``n`` the state
+    size, ``dx``, ``dy`` their slices.
+    """
 
     colored: ColoredNoise | None
+    n_dx: int = field(init=False)
+    n_dy: int = field(init=False)
+    n: int = field(init=False)
+    dx: slice = field(init=False)
+    dy: slice = field(init=False)
 
-    @property
-    def n_dx(self) -> int:
-        return 0 if self.colored is None else int(self.colored.a_x.shape[0])
-
-    @property
-    def n_dy(self) -> int:
-        return 0 if self.colored is None else int(self.colored.a_y.shape[0])
-
-    @property
-    def n(self) -> int:
-        return NAV + self.n_dx + self.n_dy
-
-    @property
-    def dx(self) -> slice:
-        return slice(NAV, NAV + self.n_dx)
-
-    @property
-    def dy(self) -> slice:
-        return slice(NAV + self.n_dx, self.n)
+    def __post_init__(self) -> None:
+        c = self.colored
+        ndx = 0 if c is None else int(c.a_x.shape[0])
+        ndy = 0 if c is None else int(c.a_y.shape[0])
+        object.__setattr__(self, "n_dx", ndx)
+        object.__setattr__(self, "n_dy", ndy)
+        object.__setattr__(self, "n", NAV + ndx + ndy)
+        object.__setattr__(self, "dx", slice(NAV, NAV + ndx))
+        object.__setattr__(self, "dy", slice(NAV + ndx, NAV + ndx + ndy))
 
 
 # ----------------------------------------------------------------------------- process
@@ -211,10 +211,11 @@ def process_noise(f: np.ndarray, t_s: float, q_pos: np.ndarray, q_vel: np.ndarra
     ``q_pos``, ``q_vel`` (3,) and ``q_psi`` are Table I's variances per second. White noise
     on p, v and psi enters at every IMU step and is carried to the segment's end by the
     remaining transition; integrated over the segment this gives ``q_p T + q_v T^3/3`` on p,
-    ``q_v T^2/2`` between p and v, ``q_v T`` on v. Heading noise injected a fraction f of
-    the segment before its end moves v by ``f b`` and p by ``f^2 c`` (b, c: the segment's
-    ``dv/dpsi`` and ``dp/dpsi`` columns of ``f``; exact for a constant input), giving the
-    factors 1/3, 1/4, 1/5, 1/2 below. The colored block's Qd comes from the receiver model.
+    ``q_v T^2/2`` between p and v, ``q_v T`` on v. Heading noise (``q_psi T``) is split by
+    the trapezoidal rule between the segment's start (carried by F: ``g = F e_psi``, which
+    couples it into v and p through the segment's ``dv/dpsi``, ``dp/dpsi``) and its end:
+    ``q_psi T / 2 (g g^T + e_psi e_psi^T)``. The colored block's Qd comes from the receiver
+    model.
     """
     q = np.zeros_like(f)
     t2 = t_s * t_s
@@ -222,20 +223,13 @@ def process_noise(f: np.ndarray, t_s: float, q_pos: np.ndarray, q_vel: np.ndarra
         q[i, i] = q_pos[i] * t_s + q_vel[i] * t2 * t_s / 3.0
         q[i, 3 + i] = q[3 + i, i] = q_vel[i] * t2 / 2.0
         q[3 + i, 3 + i] = q_vel[i] * t_s
-    b = f[V_SL, PSI]
-    c = f[P_SL, PSI]
-    qt = q_psi * t_s
-    q[P_SL, P_SL] += (qt / 5.0) * np.outer(c, c)
-    pv = (qt / 4.0) * np.outer(c, b)
-    q[P_SL, V_SL] += pv
-    q[V_SL, P_SL] += pv.T
-    q[V_SL, V_SL] += (qt / 3.0) * np.outer(b, b)
-    q[P_SL, PSI] = q[PSI, P_SL] = (qt / 3.0) * c
-    q[V_SL, PSI] = q[PSI, V_SL] = (qt / 2.0) * b
-    q[PSI, PSI] = qt
+    half = 0.5 * q_psi * t_s
+    g = f[:, PSI]
+    q += half * np.outer(g, g)
+    q[PSI, PSI] += half
     if layout.colored is not None:
-        q[layout.dx, layout.dx] = qd_dx
-        q[layout.dy, layout.dy] = qd_dy
+        q[layout.dx, layout.dx] += qd_dx
+        q[layout.dy, layout.dy] += qd_dy
     return q
 
 
@@ -255,7 +249,7 @@ class ColoredDiscretizer:
                                             np.ndarray | None, np.ndarray | None]:
         if self.colored is None:
             return None, None, None, None
-        key = int(round(t_s * 1e7))  # 0.1 us buckets
+        key = int(t_s * 1e7 + 0.5)  # 0.1 us buckets
         hit = self._cache.get(key)
         if hit is None:
             hit = self._compute(key * 1e-7)
@@ -274,6 +268,69 @@ class ColoredDiscretizer:
             else:
                 out.extend((np.eye(a.shape[0]) + a * t_s, np.outer(b, b) * t_s))
         return out[0], out[2], out[1], out[3]
+
+
+
+
+class SegmentModel:
+    """:func:`transition` and :func:`process_noise` for the filter's hot loop: everything
+    that depends only on the segment length is built once per length and cached; per call
+    only the heading-dependent entries are filled in (same numbers as the pure functions).
+    """
+
+    def __init__(self, layout: StateLayout, q_pos: np.ndarray, q_vel: np.ndarray,
+                 q_psi: float, exact_colored: bool) -> None:
+        self.layout = layout
+        self.q_pos, self.q_vel, self.q_psi = q_pos, q_vel, q_psi
+        self.disc = ColoredDiscretizer(layout.colored, exact_colored)
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+
+    def templates(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(F with zero heading column, Q without the heading terms, the colored block's
+        joint transition or None) for a segment of ``t_s`` s."""
+        key = int(t_s * 1e7 + 0.5)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        lay = self.layout
+        phi_dx, phi_dy, qd_dx, qd_dy = self.disc(t_s)
+        zero = np.zeros(lay.n)
+        f0 = transition(zero, t_s, np.zeros(3), np.zeros(3), phi_dx, phi_dy, lay)
+        # psi noise: the end half here, the start half added to P[psi, psi] by the caller
+        q0 = process_noise(f0, t_s, self.q_pos, self.q_vel, 0.0, qd_dx, qd_dy, lay)
+        q0[PSI, PSI] += 0.5 * self.q_psi * t_s
+        q0.flags.writeable = False
+        phi_d = f0[NAV:, NAV:].copy() if lay.colored is not None else None
+        hit = (f0, q0, phi_d)
+        if len(self._cache) < 4096:
+            self._cache[key] = hit
+        return hit
+
+    def step(self, x: np.ndarray, t_s: float, dpsi_rad: float, dv_mps, dp_m
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x_end, F, Q0) of one segment: :func:`predict_mean` and :func:`transition`; the
+        full :func:`process_noise` is ``Q0 + F (q_psi T / 2 e_psi e_psi^T) F^T``, so the
+        caller adds ``q_psi T / 2`` to ``P[psi, psi]`` before ``F P F^T + Q0``.
+        ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest)."""
+        f0, q0, phi_d = self.templates(t_s)
+        xl = x[:NAV].tolist()  # scalar math on Python floats: cheaper than numpy at 7 values
+        c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
+        dp0, dp1, dp2 = dp_m
+        dv0, dv1, dv2 = dv_mps
+        out = np.empty_like(x)
+        out[:NAV] = (xl[0] + xl[3] * t_s + c * dp0 - s * dp1,
+                     xl[1] + xl[4] * t_s + s * dp0 + c * dp1,
+                     xl[2] + xl[5] * t_s + dp2,
+                     xl[3] + c * dv0 - s * dv1,
+                     xl[4] + s * dv0 + c * dv1,
+                     xl[5] + dv2,
+                     xl[PSI] + dpsi_rad)
+        if phi_d is not None:
+            out[NAV:] = phi_d @ x[NAV:]
+        f = f0.copy()
+        f[0, PSI], f[1, PSI] = -s * dp0 - c * dp1, c * dp0 - s * dp1
+        f[3, PSI], f[4, PSI] = -s * dv0 - c * dv1, c * dv0 - s * dv1
+        return out, f, q0
 
 
 # -------------------------------------------------------------------------- measurements
@@ -333,15 +390,21 @@ def h_forward_speed(x: np.ndarray, roll_rad: float, pitch_rad: float, layout: St
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity in tractor axes ``R^T v`` (3,), m/s, and Jacobian (3, n): compared with a
     wheel or radar reading ``[v_s, 0, 0]`` (eq. 6-7, see the module note)."""
-    rp_t = _rp(roll_rad, pitch_rad).T
-    rz = _rz(x[PSI])
-    v = x[V_SL]
-    z = rp_t @ (rz.T @ v)
-    h = np.zeros((3, layout.n))
-    h[:, V_SL] = rp_t @ rz.T
-    # d(Rz^T)/dpsi = (Rz GEN)^T = GEN^T Rz^T
-    h[:, PSI] = rp_t @ (_GEN.T @ (rz.T @ v))
-    return z, h
+    # scalar form: this runs 20 times per simulated second
+    _, _, _, v0, v1, v2, psi = x[:NAV].tolist()
+    c, s = math.cos(psi), math.sin(psi)
+    l0, l1 = c * v0 + s * v1, -s * v0 + c * v1  # Rz^T v
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    # Rp^T with Rp = Ry(pitch) Rx(roll)
+    rt = ((cp, 0.0, -sp), (sp * sr, cr, cp * sr), (sp * cr, -sr, cp * cr))
+    z = np.array([rt[i][0] * l0 + rt[i][1] * l1 + rt[i][2] * v2 for i in range(3)])
+    rows = []
+    pad = [0.0] * (layout.n - NAV)
+    for a, b, d in rt:
+        # d/dv: Rp^T Rz^T; d/dpsi: Rp^T GEN^T Rz^T v with GEN^T (l0, l1, l2) = (l1, -l0, 0)
+        rows.append([0.0, 0.0, 0.0, a * c - b * s, a * s + b * c, d, a * l1 - b * l0, *pad])
+    return z, np.array(rows)
 
 
 def h_heading(x: np.ndarray, offset_rad: float, layout: StateLayout

@@ -17,19 +17,19 @@ from scipy.linalg import cho_factor, cho_solve
 from agrinav.errors import EstimationError
 from agrinav_ekf.core import EkfCore
 from agrinav_ekf.filter import ForwardPass
-from agrinav_ekf.model import PSI
+from agrinav_ekf.model import NAV, PSI
 
 
 def rts_smooth(fp: ForwardPass, core: EkfCore) -> tuple[np.ndarray, np.ndarray]:
-    """Smoothed states (M, n) and East/North sigmas (M, 2), m, at every node of ``fp``
+    """Smoothed states (M, n) and (p, v, psi) covariances (M, 7, 7) at every node of ``fp``
     (which must have been run with ``keep=True``)."""
     if fp.x_post is None or fp.p_post is None or fp.x_prior is None:
         raise EstimationError("RTS smoothing needs a forward pass that kept its states")
     m, n = fp.x_post.shape
     xs = fp.x_post.copy()
-    sig = np.empty((m, 2))
+    ps_nav = np.empty((m, NAV, NAV))
     ps = fp.p_post[m - 1].copy()
-    sig[m - 1] = np.sqrt(np.diag(ps)[:2])
+    ps_nav[m - 1] = ps[:NAV, :NAV]
     for j in range(m - 2, -1, -1):  # sequential by nature: each step needs the next one
         pj = fp.p_post[j]
         f, q = core.segment_model(fp.x_post[j], fp.dt_s[j + 1], fp.dv_mps[j + 1],
@@ -46,6 +46,6 @@ def rts_smooth(fp: ForwardPass, core: EkfCore) -> tuple[np.ndarray, np.ndarray]:
         xs[j] = fp.x_post[j] + c @ d
         ps = pj + c @ (ps - p_prior) @ c.T
         ps = 0.5 * (ps + ps.T)
-        sig[j] = np.sqrt(np.maximum(np.diag(ps)[:2], 0.0))
+        ps_nav[j] = ps[:NAV, :NAV]
     xs[:, PSI] = (xs[:, PSI] + np.pi) % (2.0 * np.pi) - np.pi
-    return xs, sig
+    return xs, ps_nav
