@@ -28,6 +28,9 @@ DEFAULT_SIGMA_S = 120.0
 SIGMA_SWEEP_S: tuple[float, ...] = (30.0, 60.0, 120.0, 300.0)
 """The sigmas of the relative-improvement-vs-sigma plot, s."""
 
+GRID_PER_SIGMA = 20.0
+"""Grid nodes per smoothing sigma in :func:`gaussian_smooth`."""
+
 PASS_TO_PASS_WINDOW_S = 900.0
 """The pass-to-pass window, s (15 min)."""
 
@@ -209,8 +212,10 @@ def gaussian_smooth(t_s: np.ndarray, values: np.ndarray, sigma_s: float) -> np.n
 
     Each output is the Gaussian-weighted (standard deviation ``sigma_s`` s) mean of the
     finite samples around it, so gaps and run ends are handled without bias: a constant
-    stays exactly that constant. Samples are binned on a uniform grid (spacing the median
-    sample interval, much finer than sigma) so that a long run costs O(N log N).
+    stays exactly that constant. Samples are spread linearly onto a uniform grid of
+    ``sigma_s / 20`` spacing (weights split between the two nearest nodes), smoothed there
+    and read back by linear interpolation, so a long run costs O(N + span / sigma) and the
+    grid's error is of order (1/20)^2 of the signal's curvature over sigma.
 
     Args:
         t_s: (N,) sample times, s, increasing.
@@ -227,25 +232,28 @@ def gaussian_smooth(t_s: np.ndarray, values: np.ndarray, sigma_s: float) -> np.n
     v2 = v[:, None] if flat else v
     if t.size == 0:
         return v.copy()
-    span = float(t[-1] - t[0])
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    dt = max(dt, span / 2e6, sigma_s / 1e3, 1e-6)
-    dt = min(dt, sigma_s / 5.0)  # the grid must resolve the kernel
-    idx = np.rint((t - t[0]) / dt).astype(np.int64)
-    nbin = int(idx[-1]) + 1
+    dt = sigma_s / GRID_PER_SIGMA
+    f = (t - t[0]) / dt
+    i0 = np.floor(f).astype(np.int64)
+    w1 = f - i0
+    nbin = int(i0[-1]) + 2
+    sig_b = sigma_s / dt
     out = np.empty_like(v2)
     for j in range(v2.shape[1]):  # columns: 2 or 3 per call
         ok = np.isfinite(v2[:, j])
-        s = np.bincount(idx[ok], weights=v2[ok, j], minlength=nbin)
-        c = np.bincount(idx[ok], minlength=nbin).astype(float)
-        sig_b = sigma_s / dt
+        x = np.where(ok, v2[:, j], 0.0)
+        c0, c1 = np.where(ok, 1.0 - w1, 0.0), np.where(ok, w1, 0.0)
+        s = (np.bincount(i0, weights=x * c0, minlength=nbin)
+             + np.bincount(i0 + 1, weights=x * c1, minlength=nbin))
+        c = (np.bincount(i0, weights=c0, minlength=nbin)
+             + np.bincount(i0 + 1, weights=c1, minlength=nbin))
         s_f = gaussian_filter1d(s, sig_b, mode="constant", truncate=4.0)
         c_f = gaussian_filter1d(c, sig_b, mode="constant", truncate=4.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             sm = s_f / c_f
         # The filter leaves rounding residue where the kernel barely reaches a sample.
         sm[c_f < 1e-9 * max(float(c_f.max()), 1.0)] = np.nan
-        out[:, j] = sm[idx]
+        out[:, j] = sm[i0] + w1 * (sm[np.minimum(i0 + 1, nbin - 1)] - sm[i0])
     return out[:, 0] if flat else out
 
 

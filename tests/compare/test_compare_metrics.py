@@ -157,3 +157,14 @@ def test_relative_altitude_and_score_improvements():
     assert out.rel_improvement_pct == pytest.approx(75.0)
     assert out.rel_improvement_by_sigma == ((120.0, 75.0),)
     assert m.with_improvements(gps_s, gps_s).abs_improvement_pct is None
+
+
+def test_gaussian_smooth_matches_the_direct_weighted_mean():
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 500.0, 700))
+    v = np.sin(t / 15.0) + 0.3 * rng.normal(size=t.size)
+    sigma = 20.0
+    w = np.exp(-0.5 * ((t[:, None] - t[None, :]) / sigma) ** 2)
+    w[np.abs(t[:, None] - t[None, :]) > 4 * sigma] = 0.0
+    direct = (w @ v) / w.sum(axis=1)
+    np.testing.assert_allclose(m.gaussian_smooth(t, v, sigma), direct, atol=2e-3)
