@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import gtsam
 import numpy as np
 from scipy.linalg import block_diag
 
@@ -41,8 +40,7 @@ class ColoredNoiseModel:
 
     receiver: ReceiverModel
     rel_floor: float = 1e-7
-    _cache: dict[int, tuple[np.ndarray, gtsam.noiseModel.Base]] = field(default_factory=dict,
-                                                                       repr=False)
+    _cache: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
     @property
     def n(self) -> int:
@@ -60,8 +58,8 @@ class ColoredNoiseModel:
     def c_n(self) -> np.ndarray:
         return np.asarray(self.receiver.y.C, dtype=float)
 
-    def transition(self, dt_s: float) -> tuple[np.ndarray, gtsam.noiseModel.Base]:
-        """(Phi, noise model of Qd) for a step of ``dt_s`` s, both axes stacked."""
+    def transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi, Qd floored) for a step of ``dt_s`` s, both axes stacked."""
         key = int(round(dt_s * 1e4))  # 0.1 ms buckets: keyframe steps repeat exactly
         hit = self._cache.get(key)
         if hit is not None:
@@ -70,7 +68,7 @@ class ColoredNoiseModel:
         phy, qy = self.receiver.y.discretize(key / 1e4)
         phi = block_diag(phx, phy)
         qd = floored_covariance(block_diag(qx, qy), self.rel_floor)
-        out = (phi, gtsam.noiseModel.Gaussian.Covariance(qd))
+        out = (phi, qd)
         if len(self._cache) < 4096:
             self._cache[key] = out
         return out

@@ -16,12 +16,18 @@ class FgConfig:
         keyframe_rate_hz: keyframes between GPS epochs, Hz (GPS epochs are always keyframes).
         keyframe_merge_s: a GPS fix this close (s) to the last keyframe attaches to it.
         lag_s: fixed-lag window of the online smoother, s.
+        marginalize_step_s: key timestamps are quantized to this step (s), so old keys are
+            marginalized in groups and the window spans lag_s to lag_s + step. GTSAM's
+            fixed-lag smoother re-orders the whole window whenever it marginalizes; doing
+            that once per step instead of every keyframe keeps updates incremental. 0: exact.
 
     IMU (CombinedImuFactor; continuous-time densities):
         accel_noise_mps2_rthz, gyro_noise_radps_rthz: white noise densities.
         accel_bias_rw_mps3_rthz, gyro_bias_rw_radps2_rthz: bias random walks.
         integration_sigma_m: preintegration position integration noise density.
         init_accel_bias_sigma_mps2, init_gyro_bias_sigma_radps: bias priors at start.
+        imu_integration_step_s: IMU samples are averaged over this step (s) before
+            preintegration (tractor dynamics are slow; 0: every sample).
         imu_max_gap_s: an IMU silence longer than this (s) switches the interval to the
             constant-velocity motion model.
         attitude_sigma_rad: roll/pitch from the front end as an attitude factor, rad.
@@ -61,7 +67,9 @@ class FgConfig:
         dead_reckoning_after_s: no GPS fix used for this long (s) flags dead reckoning.
 
     Solver:
-        relinearize_threshold: ISAM2 relinearization threshold (tangent-space units).
+        relinearize_rot_rad, relinearize_pos_m, relinearize_vel_mps,
+        relinearize_accel_bias_mps2, relinearize_gyro_bias_radps: ISAM2 relinearization
+            thresholds per variable type.
         relinearize_skip: ISAM2 relinearizes every this many updates.
         marginal_sigma: compute each keyframe's marginal covariance (sigma_en_m).
         batch_max_iterations: Levenberg-Marquardt iterations of the batch pass.
@@ -70,6 +78,7 @@ class FgConfig:
     keyframe_rate_hz: float = 2.0
     keyframe_merge_s: float = 0.02
     lag_s: float = 10.0
+    marginalize_step_s: float = 2.0
 
     accel_noise_mps2_rthz: float = 0.03
     gyro_noise_radps_rthz: float = 0.003
@@ -79,6 +88,7 @@ class FgConfig:
     init_accel_bias_sigma_mps2: float = 0.2
     init_gyro_bias_sigma_radps: float = 0.02
     imu_max_gap_s: float = 0.25
+    imu_integration_step_s: float = 0.04
     attitude_sigma_rad: float = 0.02
 
     colored_noise: bool = True
@@ -113,7 +123,11 @@ class FgConfig:
     init_max_displacement_age_s: float = 10.0
     dead_reckoning_after_s: float = 3.0
 
-    relinearize_threshold: float = 0.05
+    relinearize_rot_rad: float = 0.005
+    relinearize_pos_m: float = 0.1
+    relinearize_vel_mps: float = 0.05
+    relinearize_accel_bias_mps2: float = 0.01
+    relinearize_gyro_bias_radps: float = 0.001
     relinearize_skip: int = 1
     marginal_sigma: bool = True
     batch_max_iterations: int = 30

@@ -54,32 +54,27 @@ def gps_position_residual(rot: np.ndarray, pos_m: np.ndarray, colored: np.ndarra
     return r, h_pose, h_col
 
 
-def body_velocity_residual(rot: np.ndarray, vel_a: np.ndarray, vel_b: np.ndarray, w_b: float,
-                           omega_term: np.ndarray, rows: Sequence[int], meas: np.ndarray,
-                           jac: bool = True):
+def body_velocity_residual(rot: np.ndarray, vel_enu_mps: np.ndarray, omega_term: np.ndarray,
+                           rows: Sequence[int], meas: np.ndarray, jac: bool = True):
     """Tractor-origin velocity in tractor axes, selected rows (eq. 6-7 inverted; NHC).
 
-    ``u = R^T ((1 - w) v_a + w v_b) + omega_term`` where ``omega_term = omega x (-r_imu)``
-    moves the IMU-point velocity to the tractor origin (omega measured, tractor axes).
+    ``u = R^T v + omega_term`` where ``omega_term = omega x (-r_imu)`` moves the IMU-point
+    velocity to the tractor origin (omega measured, tractor axes). A row may repeat (wheel
+    and radar both measure row 0).
 
     Args:
-        rot: (3, 3) tractor-to-ENU rotation.  vel_a, vel_b: (3,) ENU velocities, m/s.
-        w_b: interpolation weight of ``vel_b`` (1: at the pose's keyframe).
-        omega_term: (3,) m/s.  rows: which tractor axes are measured (0 fwd, 1 lat, 2 up).
+        rot: (3, 3) tractor-to-ENU rotation.  vel_enu_mps: (3,) ENU velocity, m/s.
+        omega_term: (3,) m/s.  rows: measured tractor axes (0 forward, 1 left, 2 up).
         meas: (len(rows),) measured body velocities, m/s.
-    Returns: residual, and Jacobians w.r.t. the pose (k, 6), vel_a (k, 3), vel_b (k, 3).
+    Returns: residual, and Jacobians w.r.t. the pose (k, 6) and the velocity (k, 3).
     """
-    vbar = (1.0 - w_b) * vel_a + w_b * vel_b
-    u0 = rot.T @ vbar
-    u = u0 + omega_term
-    idx = list(rows)
-    r = u[idx] - meas
+    u0 = rot.T @ vel_enu_mps
+    r = (u0 + omega_term)[rows] - meas
     if not jac:
-        return r, None, None, None
-    h_pose = np.zeros((len(idx), 6))
-    h_pose[:, :3] = skew(u0)[idx]
-    rt = rot.T[idx]
-    return r, h_pose, (1.0 - w_b) * rt, w_b * rt
+        return r, None, None
+    h_pose = np.zeros((len(rows), 6))
+    h_pose[:, :3] = skew(u0)[rows]
+    return r, h_pose, rot.T[rows]
 
 
 def heading_of(rot: np.ndarray) -> float:
@@ -121,11 +116,6 @@ def gps_velocity_residual(rot: np.ndarray, vel_a: np.ndarray, vel_b: np.ndarray,
     h_pose[:, :3] = (-rot @ skew(omega_x_lever))[:2]
     eye = np.eye(3)[:2]
     return r, h_pose, (1.0 - w_b) * eye, w_b * eye
-
-
-def colored_between_residual(c_i: np.ndarray, c_j: np.ndarray, phi: np.ndarray):
-    """Colored-noise transition (eq. 1 discretized exactly): ``c_j - Phi c_i``."""
-    return c_j - phi @ c_i, -phi, np.eye(phi.shape[0])
 
 
 def cv_motion_residual(rot_i: np.ndarray, p_i: np.ndarray, v_i: np.ndarray, rot_j: np.ndarray,
@@ -188,33 +178,26 @@ def gps_position_factor(x_key: int, c_key: int | None, lever_m: np.ndarray, c_e:
     return gtsam.CustomFactor(noise, keys, err)
 
 
-def body_velocity_factor(x_key: int, v_a_key: int | None, v_b_key: int, w_b: float,
-                         omega_term: np.ndarray, rows: Sequence[int], meas: np.ndarray,
-                         sigmas: np.ndarray, huber_k: float | None) -> gtsam.CustomFactor:
-    """Forward speed / non-holonomic factor on (pose, [v_a,] v_b); see body_velocity_residual.
-    With ``v_a_key`` None the velocity is ``v_b`` alone (weight 1)."""
+def body_velocity_factor(x_key: int, v_key: int, omega_term: np.ndarray,
+                         rows: Sequence[int], meas: np.ndarray, sigmas: np.ndarray,
+                         huber_k: float | None) -> gtsam.CustomFactor:
+    """Forward speeds and the non-holonomic constraint on (pose, velocity) of one keyframe;
+    see body_velocity_residual."""
     om = np.asarray(omega_term, dtype=float).copy()
     z = np.atleast_1d(np.asarray(meas, dtype=float)).copy()
-    rows_t = tuple(rows)
-    wb = 1.0 if v_a_key is None else float(w_b)
+    rows_a = np.asarray(rows, dtype=np.intp)
     noise = _robust(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=float)), huber_k)
 
     def err(this, values, H):  # noqa: N803
         rot = values.atPose3(x_key).rotation().matrix()
-        vb = values.atVector(v_b_key)
-        va = values.atVector(v_a_key) if v_a_key is not None else vb
-        r, hp, ha, hb = body_velocity_residual(rot, va, vb, wb, om, rows_t, z, H is not None)
+        r, hp, hv = body_velocity_residual(rot, values.atVector(v_key), om, rows_a, z,
+                                           H is not None)
         if H is not None:
             H[0] = hp
-            if v_a_key is None:
-                H[1] = hb
-            else:
-                H[1] = ha
-                H[2] = hb
+            H[1] = hv
         return r
 
-    keys = [x_key, v_b_key] if v_a_key is None else [x_key, v_a_key, v_b_key]
-    return gtsam.CustomFactor(noise, keys, err)
+    return gtsam.CustomFactor(noise, [x_key, v_key], err)
 
 
 def heading_factor(x_key: int, meas_rad: float, sigma_rad: float,
@@ -261,19 +244,21 @@ def gps_velocity_factor(x_key: int, v_a_key: int, v_b_key: int, w_b: float,
 
 
 def colored_between_factor(c_i_key: int, c_j_key: int, phi: np.ndarray,
-                           noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """Colored-noise transition factor ``c_j - Phi c_i`` with noise ``N(0, Qd)``."""
-    phi_c = np.asarray(phi, dtype=float).copy()
+                           qd_cov: np.ndarray) -> gtsam.LinearContainerFactor:
+    """Colored-noise transition ``c_j - Phi c_i ~ N(0, Qd)`` (eq. 1 discretized exactly).
 
-    def err(this, values, H):  # noqa: N803
-        r, hi, hj = colored_between_residual(values.atVector(c_i_key), values.atVector(c_j_key),
-                                             phi_c)
-        if H is not None:
-            H[0] = hi
-            H[1] = hj
-        return r
-
-    return gtsam.CustomFactor(noise, [c_i_key, c_j_key], err)
+    The factor is linear, so it is held as a whitened JacobianFactor in a
+    LinearContainerFactor linearized at zero: exact, and evaluated in C++ (no Python
+    callback on every relinearization). Whitening: ``Qd = L L^T``, rows ``L^-1 (.)``.
+    """
+    n = phi.shape[0]
+    l_inv = np.linalg.inv(np.linalg.cholesky(qd_cov))
+    jf = gtsam.JacobianFactor(c_i_key, -l_inv @ phi, c_j_key, l_inv, np.zeros(n),
+                              gtsam.noiseModel.Unit.Create(n))
+    lin = gtsam.Values()
+    lin.insert(c_i_key, np.zeros(n))
+    lin.insert(c_j_key, np.zeros(n))
+    return gtsam.LinearContainerFactor(jf, lin)
 
 
 def cv_motion_factor(x_i: int, v_i: int, x_j: int, v_j: int, dt_s: float,

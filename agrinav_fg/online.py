@@ -25,6 +25,7 @@ that fails it waits to re-initialize from the next GPS fixes. It never raises on
 from __future__ import annotations
 
 import math
+import time
 from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass, field
@@ -101,9 +102,18 @@ def _imu_params(cfg: FgConfig) -> gtsam.PreintegrationCombinedParams:
     return p
 
 
-def _isam_params(cfg: FgConfig) -> gtsam.ISAM2Params:
+def _isam_params(cfg: FgConfig, colored_dim: int) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
-    p.setRelinearizeThreshold(cfg.relinearize_threshold)
+    thr = gtsam.ISAM2ThresholdMap()
+    # per variable type, in each tangent's units (pose: rad then m; colored states are
+    # linear, so practically never relinearized)
+    thr.insert(("x", np.array([cfg.relinearize_rot_rad] * 3 + [cfg.relinearize_pos_m] * 3)))
+    thr.insert(("v", np.full(3, cfg.relinearize_vel_mps)))
+    thr.insert(("b", np.array([cfg.relinearize_accel_bias_mps2] * 3
+                              + [cfg.relinearize_gyro_bias_radps] * 3)))
+    if colored_dim:
+        thr.insert(("c", np.full(colored_dim, 1e9)))
+    p.setRelinearizeThreshold(thr)
     p.relinearizeSkip = cfg.relinearize_skip
     p.findUnusedFactorSlots = True  # reuse slots of marginalized factors: flat memory
     return p
@@ -153,6 +163,7 @@ class FgStreaming:
         self.counts: dict[str, int] = {}
         self.resets = 0
         self.estimates: list[Estimate] = []
+        self.update_wall_s: list[float] = []  # per keyframe update (benchmarks read it)
         self.graph_all = gtsam.NonlinearFactorGraph() if record else None
         self.values_all = gtsam.Values() if record else None
         self.keyframes_all: list[KeyframeState] = []
@@ -161,6 +172,9 @@ class FgStreaming:
         self._imu_last: ImuRecord | None = None
         self._imu_cursor = -math.inf
         self._imu_gap = False
+        self._imu_sum_acc = np.zeros(3)
+        self._imu_sum_gyr = np.zeros(3)
+        self._imu_sum_dt = 0.0
         self._last_t = -math.inf
         self._last_gps_used_t = -math.inf
         self._mag: tuple[float, float] | None = None
@@ -183,6 +197,13 @@ class FgStreaming:
         self._fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self._pre_vel: GpsVelocityRecord | None = None
         self._pre_speed: tuple[float, float] | None = None
+
+    def _stamp(self, t: float) -> float:
+        """The smoother timestamp of a key created at ``t``: times are quantized to
+        ``marginalize_step_s`` so that keys leave the window in groups, every few updates,
+        instead of one keyframe per update (see FgConfig)."""
+        q = self.cfg.marginalize_step_s
+        return math.floor(t / q) * q if q > 0 else t
 
     def _count(self, what: str, n: int = 1) -> None:
         self.counts[what] = self.counts.get(what, 0) + n
@@ -290,10 +311,24 @@ class FgStreaming:
         if dt <= 0.0:
             return
         if t - m.t_s <= self.cfg.imu_max_gap_s:
-            self._pim.integrateMeasurement(m.accel_tractor_mps2, m.gyro_tractor_radps, dt)
+            # samples are averaged over imu_integration_step_s before preintegration: the
+            # per-sample call is the hot path of the whole back end at 100 Hz
+            self._imu_sum_acc += m.accel_tractor_mps2 * dt
+            self._imu_sum_gyr += m.gyro_tractor_radps * dt
+            self._imu_sum_dt += dt
+            if self._imu_sum_dt >= self.cfg.imu_integration_step_s:
+                self._flush_imu()
         else:
             self._imu_gap = True
         self._imu_cursor = t
+
+    def _flush_imu(self) -> None:
+        if self._imu_sum_dt > 0.0 and self._pim is not None:
+            dt = self._imu_sum_dt
+            self._pim.integrateMeasurement(self._imu_sum_acc / dt, self._imu_sum_gyr / dt, dt)
+        self._imu_sum_acc = np.zeros(3)
+        self._imu_sum_gyr = np.zeros(3)
+        self._imu_sum_dt = 0.0
 
     def _gps_ok(self, m: GpsPositionRecord) -> bool:
         if m.fix_quality == 0:
@@ -406,7 +441,8 @@ class FgStreaming:
                      psi_sigma: float | None) -> None:
         """First keyframe of a (new) smoother with priors on every key."""
         cfg = self.cfg
-        self._smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, _isam_params(cfg))
+        self._smoother = gtsam.IncrementalFixedLagSmoother(
+            cfg.lag_s, _isam_params(cfg, self._colored.dim if self._colored else 0))
         self._initialized = True
         self._window.clear()
         self._delayed.clear()
@@ -426,7 +462,8 @@ class FgStreaming:
             3, cfg.init_vel_sigma_mps)))
         vals.insert(xs, pose)
         vals.insert(vs, vel)
-        stamps[xs] = stamps[vs] = t
+        ts = self._stamp(t)
+        stamps[xs] = stamps[vs] = ts
         if self._imu_seen:
             bias = bias if bias is not None else gtsam.imuBias.ConstantBias()
             bk = _sym("b", i)
@@ -434,14 +471,14 @@ class FgStreaming:
                 np.array([cfg.init_accel_bias_sigma_mps2] * 3
                          + [cfg.init_gyro_bias_sigma_radps] * 3))))
             vals.insert(bk, bias)
-            stamps[bk] = t
+            stamps[bk] = ts
         if self._colored is not None:
             colored = colored if colored is not None else np.zeros(self._colored.dim)
             ck = _sym("c", i)
             f.add(gtsam.PriorFactorVector(ck, colored, gtsam.noiseModel.Gaussian.Covariance(
                 self._colored.stationary_covariance())))
             vals.insert(ck, colored)
-            stamps[ck] = t
+            stamps[ck] = ts
         omega = np.asarray(self._imu_last.gyro_tractor_radps, dtype=float) \
             if self._imu_last is not None else np.zeros(3)
         st = KeyframeState(i, t, pose, vel, bias, colored, omega)
@@ -453,6 +490,7 @@ class FgStreaming:
         self._next_kf_t = st.t_s + self.cfg.keyframe_period_s
         self._imu_gap = False
         self._imu_cursor = st.t_s
+        self._flush_imu()  # nothing pending: clears the sums for the new interval
         if self._imu_seen:
             b = st.bias if st.bias is not None else gtsam.imuBias.ConstantBias()
             if self._pim is None:
@@ -479,10 +517,13 @@ class FgStreaming:
                                             gtsam.noiseModel.Isotropic.Sigma(
                                                 2, cfg.level_sigma_rad),
                                             gtsam.Unit3(np.array([0.0, 0.0, 1.0]))))
-        om_term = np.cross(st.omega_radps, -self._r_imu)
+        rows, meas, sig = self._speed_rows(st.t_s)
+        rows += [1, 2]
+        meas += [0.0, 0.0]
+        sig += [cfg.nhc_lateral_sigma_mps, cfg.nhc_vertical_sigma_mps]
         f.add(fac.body_velocity_factor(
-            xs, None, vs, 1.0, om_term, (1, 2), np.zeros(2),
-            np.array([cfg.nhc_lateral_sigma_mps, cfg.nhc_vertical_sigma_mps]), None))
+            xs, vs, np.cross(st.omega_radps, -self._r_imu), rows, np.array(meas),
+            np.array(sig), cfg.speed_huber_k if len(rows) > 2 else None))
         if self._mag is not None and abs(self._mag[0] - st.t_s) <= 0.5 * cfg.keyframe_period_s:
             f.add(fac.heading_factor(xs, self._mag[1], cfg.mag_sigma_rad, cfg.mag_huber_k))
             self._mag = None
@@ -499,6 +540,7 @@ class FgStreaming:
         vals = gtsam.Values()
         xi, vi, xj, vj = _sym("x", i), _sym("v", i), _sym("x", j), _sym("v", j)
         self._integrate_to(t)
+        self._flush_imu()
         imu_ok = (self._imu_seen and self._pim is not None and not self._imu_gap
                   and self._pim.deltaTij() > 0.5 * dt)
         bias = prev.bias
@@ -527,24 +569,24 @@ class FgStreaming:
                                  + [cfg.gyro_bias_rw_radps2_rthz * sd] * 3))))
         vals.insert(xj, pose)
         vals.insert(vj, vel)
-        stamps = {xj: t, vj: t}
+        ts = self._stamp(t)
+        stamps = {xj: ts, vj: ts}
         if self._imu_seen:
             vals.insert(_sym("b", j), bias)
-            stamps[_sym("b", j)] = t
+            stamps[_sym("b", j)] = ts
         colored = None
         if self._colored is not None:
-            phi, noise = self._colored.transition(dt)
+            phi, qd = self._colored.transition(dt)
             ci, cj = _sym("c", i), _sym("c", j)
-            f.add(fac.colored_between_factor(ci, cj, phi, noise))
+            f.add(fac.colored_between_factor(ci, cj, phi, qd))
             colored = phi @ prev.colored
             vals.insert(cj, colored)
-            stamps[cj] = t
+            stamps[cj] = ts
         imu = self._imu_last
         omega = np.asarray(imu.gyro_tractor_radps, dtype=float) if (
             imu is not None and t - imu.t_s <= cfg.imu_max_gap_s) else np.zeros(3)
         st = KeyframeState(j, t, pose, vel, bias, colored, omega)
         self._add_unary(f, st)
-        self._speed_factors(f, prev, st)
         self._open = _Open(j, t, f, vals, stamps, st)
         still = []
         for d in self._delayed:
@@ -555,24 +597,28 @@ class FgStreaming:
         self._delayed = still
         self._begin_interval(st)
 
-    def _speed_factors(self, f: gtsam.NonlinearFactorGraph, prev: KeyframeState,
-                       st: KeyframeState) -> None:
-        """One forward-speed factor per sensor for the interval (prev, st]: the mean speed
-        against the velocity interpolated at the samples' mean time."""
-        dt = st.t_s - prev.t_s
-        om_term = np.cross(st.omega_radps, -self._r_imu)
+    def _speed_rows(self, t: float) -> tuple[list[int], list[float], list[float]]:
+        """Forward-speed rows for a keyframe at ``t``: per sensor, the samples since the last
+        keyframe fitted by a line and read at ``t`` (no half-interval lag); consumed."""
+        rows: list[int] = []
+        meas: list[float] = []
+        sig: list[float] = []
         for src, samples in self._speed_acc.items():
-            if not samples or dt <= 0:
+            if not samples:
                 continue
             arr = np.asarray(samples)
-            w = float(np.clip(np.mean((arr[:, 0] - prev.t_s) / dt), 0.0, 1.0))
-            sig = self.cfg.wheel_sigma_mps if src is SpeedSource.WHEEL else \
-                self.cfg.radar_sigma_mps
-            f.add(fac.body_velocity_factor(
-                _sym("x", st.index), _sym("v", prev.index), _sym("v", st.index), w, om_term,
-                (0,), np.array([float(arr[:, 1].mean())]), np.array([sig]),
-                self.cfg.speed_huber_k))
+            ts, vs = arr[:, 0], arr[:, 1]
+            v = float(vs.mean())
+            span = float(ts[-1] - ts[0])
+            if len(ts) >= 4 and span > 0.2 * self.cfg.keyframe_period_s:
+                slope = float(np.polyfit(ts - ts.mean(), vs, 1)[0])
+                v += slope * (t - float(ts.mean()))
+            rows.append(0)
+            meas.append(v)
+            sig.append(self.cfg.wheel_sigma_mps if src is SpeedSource.WHEEL
+                       else self.cfg.radar_sigma_mps)
         self._speed_acc = {}
+        return rows, meas, sig
 
     def _delayed_factor(self, d: _Delayed, into: gtsam.NonlinearFactorGraph,
                         pending: tuple[KeyframeState, KeyframeState] | None = None) -> None:
@@ -625,6 +671,7 @@ class FgStreaming:
         if self._late.size():
             f.push_back(self._late)
             self._late = gtsam.NonlinearFactorGraph()
+        t_wall = time.perf_counter()
         try:
             self._smoother.update(f, op.values, op.stamps)
             est = self._smoother.calculateEstimate()
@@ -633,6 +680,7 @@ class FgStreaming:
             self._recover(op, exc)
             return
         self._commit(st, f)
+        self.update_wall_s.append(time.perf_counter() - t_wall)
 
     def _read_state(self, est: gtsam.Values, prior: KeyframeState) -> KeyframeState:
         i = prior.index

@@ -87,16 +87,14 @@ def test_gps_position_jacobians(rng):
 
 
 def test_body_velocity_jacobians(rng):
-    for rows in ((0,), (1, 2), (0, 1, 2)):
+    for rows in ((0,), (1, 2), (0, 0, 1, 2)):
         v = gtsam.Values()
         v.insert(X[1], _pose(rng))
-        v.insert(V[0], rng.normal(0, 3, 3))
         v.insert(V[1], rng.normal(0, 3, 3))
         om = rng.normal(0, 0.1, 3)
         z = rng.normal(0, 1, len(rows))
         sig = np.full(len(rows), 0.2)
-        check(fac.body_velocity_factor(X[1], V[0], V[1], 0.3, om, rows, z, sig, None), v)
-        check(fac.body_velocity_factor(X[1], None, V[1], 1.0, om, rows, z, sig, None), v)
+        check(fac.body_velocity_factor(X[1], V[1], om, rows, z, sig, None), v)
 
 
 def test_heading_and_gps_velocity_jacobians(rng):
@@ -117,11 +115,20 @@ def test_heading_and_gps_velocity_jacobians(rng):
 def test_colored_and_cv_jacobians(rng):
     rec = load_receiver("haicom-hi204e")
     col = ColoredNoiseModel(rec)
-    phi, noise = col.transition(0.5)
+    phi, qd = col.transition(0.5)
     v = gtsam.Values()
-    v.insert(C[0], rng.normal(0, 0.01, col.dim))
-    v.insert(C[1], rng.normal(0, 0.01, col.dim))
-    check(fac.colored_between_factor(C[0], C[1], phi, noise), v)
+    c0, c1 = rng.normal(0, 0.01, col.dim), rng.normal(0, 0.01, col.dim)
+    v.insert(C[0], c0)
+    v.insert(C[1], c1)
+    # the linear container factor's error is the Mahalanobis norm of c1 - Phi c0 under Qd
+    f = fac.colored_between_factor(C[0], C[1], phi, qd)
+    r = c1 - phi @ c0
+    assert f.error(v) == pytest.approx(0.5 * r @ np.linalg.solve(qd, r), rel=1e-6)
+    # and its whitened Jacobian carries the information [-Phi I]^T Qd^-1 [-Phi I]
+    a, _ = f.linearize(v).jacobian()
+    h = np.hstack([-phi, np.eye(col.dim)])
+    np.testing.assert_allclose(a.T @ a, h.T @ np.linalg.solve(qd, h), rtol=1e-6,
+                               atol=1e-6 * np.abs(h.T @ np.linalg.solve(qd, h)).max())
     v.insert(X[0], _pose(rng))
     v.insert(X[1], _pose(rng))
     v.insert(V[0], rng.normal(0, 3, 3))
@@ -187,7 +194,7 @@ def test_tiny_graph_colored_state_explains_offset():
     says (posterior mean of the stacked states given both fixes)."""
     rec = load_receiver("haicom-hi204e")
     col = ColoredNoiseModel(rec)
-    phi, noise = col.transition(1.0)
+    phi, qd = col.transition(1.0)
     g = gtsam.NonlinearFactorGraph()
     pose = gtsam.Pose3()
     for i in range(2):
@@ -195,7 +202,7 @@ def test_tiny_graph_colored_state_explains_offset():
     p0 = col.stationary_covariance()
     g.add(gtsam.PriorFactorVector(C[0], np.zeros(col.dim),
                                   gtsam.noiseModel.Gaussian.Covariance(p0)))
-    g.add(fac.colored_between_factor(C[0], C[1], phi, noise))
+    g.add(fac.colored_between_factor(C[0], C[1], phi, qd))
     z = [np.zeros(3), np.array([2.0, 0.0, 0.0])]
     for i in range(2):
         g.add(fac.gps_position_factor(X[i], C[i], np.zeros(3), col.c_e, col.c_n, z[i],
@@ -206,7 +213,6 @@ def test_tiny_graph_colored_state_explains_offset():
         init.insert(C[i], np.zeros(col.dim))
     res = _solve(g, init)
     # the same problem in closed form: joint prior of (c0, c1), two linear measurements
-    qd = np.linalg.inv(noise.information())
     joint = np.block([[p0, p0 @ phi.T], [phi @ p0, phi @ p0 @ phi.T + qd]])
     h = np.zeros((4, 2 * col.dim))
     h[0, :3], h[1, 3:6] = col.c_e, col.c_n
@@ -226,10 +232,9 @@ def test_tiny_graph_forward_speed_and_nhc():
     g = gtsam.NonlinearFactorGraph()
     g.add(gtsam.PriorFactorPose3(X[0], gtsam.Pose3(gtsam.Rot3.Ypr(psi, 0, 0), np.zeros(3)),
                                  gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))
-    g.add(fac.body_velocity_factor(X[0], None, V[0], 1.0, np.zeros(3), (0,), np.array([2.0]),
-                                   np.array([0.1]), 1.5))
-    g.add(fac.body_velocity_factor(X[0], None, V[0], 1.0, np.zeros(3), (1, 2), np.zeros(2),
-                                   np.array([0.05, 0.05]), None))
+    g.add(fac.body_velocity_factor(X[0], V[0], np.zeros(3), (0, 0, 1, 2),
+                                   np.array([2.1, 1.9, 0.0, 0.0]),
+                                   np.array([0.1, 0.1, 0.05, 0.05]), 1.5))
     init = gtsam.Values()
     init.insert(X[0], gtsam.Pose3(gtsam.Rot3.Ypr(psi, 0, 0), np.zeros(3)))
     init.insert(V[0], np.zeros(3))
