@@ -420,7 +420,9 @@ class Identification:
         receiver: the model in the ``data/receivers/`` format.
         x, y: per-axis results (East, North).
         n_samples: grid samples used; outage_gaps, filled_gaps, short_segments: gap counts.
-        cep95_m: 95% radius of the horizontal error about the long-run mean, m.
+        cep95_m: 95% radius of the horizontal error, m: about the reference position when
+            one was given (the paper's figure), else about the long-run mean.
+        about_reference: whether ``cep95_m`` is about the reference.
         duration_s: span of the data, s.
     """
 
@@ -433,6 +435,7 @@ class Identification:
     short_segments: int
     cep95_m: float
     duration_s: float
+    about_reference: bool = False
 
     def summary(self) -> str:
         def poles(a: AxisIdentification) -> str:
@@ -443,7 +446,8 @@ class Identification:
             return ", ".join(parts)
 
         return (f"order {self.x.model.order}; x poles {poles(self.x)}; y poles "
-                f"{poles(self.y)}; 95% radius {self.cep95_m:.2f} m over "
+                f"{poles(self.y)}; 95% radius {self.cep95_m:.2f} m "
+                f"{'about the reference' if self.about_reference else 'about the mean'} over "
                 f"{self.duration_s / 3600:.2f} h ({self.n_samples} samples, "
                 f"{self.outage_gaps} outage gaps skipped)")
 
@@ -484,6 +488,8 @@ def identify_receiver(t_s: np.ndarray, pos_en_m: np.ndarray, *, order: int = DEF
     y = identify_axis([s[:, 1] for s in ser.segments], order, dt_s, rows)
     err = np.concatenate(ser.segments) - np.array([x.mean_m, y.mean_m])
     r95 = cep95_m(err)
+    if reference_en_m is not None:
+        r95 = cep95_m(np.concatenate(ser.segments) - np.asarray(reference_en_m, dtype=float))
     defaults = ReceiverModel(name=name, x=x.model, y=y.model)
     bias = defaults.bias_sigma_m
     bias_note = "bias_sigma_m is the default (no reference position: the bias is unobservable)"
@@ -528,4 +534,5 @@ def identify_receiver(t_s: np.ndarray, pos_en_m: np.ndarray, *, order: int = DEF
         cep95_m=r95, note=note,
     )
     return Identification(rec, x, y, ser.n_samples, ser.outage_gaps, ser.filled_gaps,
-                          ser.short_segments, r95, float(t[-1] - t[0]))
+                          ser.short_segments, r95, float(t[-1] - t[0]),
+                          reference_en_m is not None)

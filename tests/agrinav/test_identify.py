@@ -125,6 +125,11 @@ def test_identify_receiver_with_gaps_and_reference(haicom):
     back = ReceiverModel.from_dict(json.loads(json.dumps(obj)))
     np.testing.assert_allclose(back.x.A, res.x.model.A)
     assert "order 3" in res.summary() and "1 outage gaps" in res.summary()
+    # the 95% radius is about the reference (bias included), as the paper measured it
+    assert res.about_reference and "about the reference" in res.summary()
+    err = pos[keep] - np.array([500.0, -200.0])
+    assert res.cep95_m == pytest.approx(np.percentile(np.hypot(err[:, 0], err[:, 1]), 95),
+                                        rel=0.02)
 
 
 def test_too_short_for_order_is_a_clear_error():
