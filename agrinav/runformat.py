@@ -12,13 +12,10 @@ was valid plus a note of where it broke.
 
 from __future__ import annotations
 
-import heapq
 import json
 import math
-import os
 import re
 import struct
-import tempfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -27,8 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from agrinav.atomic import AtomicFile
 from agrinav.config import VehicleConfig
 from agrinav.errors import FormatError, InputError
+from agrinav.mcap_bulk import write_mcap_bulk
 
 # Field kinds: "number" (float64), "integer" (int64), "string", or an int n = array of n numbers.
 FieldSpec = dict[str, Any]
@@ -430,6 +429,14 @@ def _column_rows(cols: Columns) -> list[bytes]:
     return out
 
 
+def _run_metadata(vehicle: VehicleConfig | None,
+                  metadata: Mapping[str, Mapping[str, str]] | None) -> dict[str, dict[str, str]]:
+    meta = {VEHICLE_METADATA: {"json": json.dumps((vehicle or VehicleConfig()).to_dict())}}
+    for name, rec in (metadata or {}).items():
+        meta[name] = {str(k): str(v) for k, v in rec.items()}
+    return meta
+
+
 class RunWriter:
     """Writes a run message by message to ``path`` (via a temporary file, renamed on
     :meth:`close`). Use as a context manager; an exception inside discards the file."""
@@ -444,26 +451,15 @@ class RunWriter:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
-        parent = self.path.parent if str(self.path.parent) else Path(".")
-        if not parent.is_dir():
-            raise InputError(f"{self.path}: cannot write, directory {parent} does not exist")
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=parent)
-        except OSError as exc:
-            raise InputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
-        self._tmp = Path(tmp)
-        self._fh = os.fdopen(fd, "wb")
+        self._out = AtomicFile(self.path)
+        self._fh = self._out.fh
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="agrinav")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq = 0
         self._closed = False
-        meta = {VEHICLE_METADATA: {"json": json.dumps(
-            (vehicle or VehicleConfig()).to_dict())}}
-        for name, rec in (metadata or {}).items():
-            meta[name] = {str(k): str(v) for k, v in rec.items()}
-        for name, rec in meta.items():
+        for name, rec in _run_metadata(vehicle, metadata).items():
             self._writer.add_metadata(name, rec)
 
     def channel(self, topic: str) -> int:
@@ -492,20 +488,14 @@ class RunWriter:
         if not self._closed:
             self._closed = True
             self._writer.finish()
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
-            self._fh.close()
-            os.replace(self._tmp, self.path)
+            self._out.commit()
         return self.path
 
     def discard(self) -> None:
         """Drop the partial file."""
         if not self._closed:
             self._closed = True
-            try:
-                self._fh.close()
-            finally:
-                self._tmp.unlink(missing_ok=True)
+            self._out.discard()
 
     def __enter__(self) -> RunWriter:
         return self
@@ -530,19 +520,21 @@ def write_run(
         if np.any(np.diff(c.t_ns) < 0):
             raise InputError(f"topic {c.topic}: t_ns must be non-decreasing to write")
         encoded.append(_column_rows(c))
-    with RunWriter(path, vehicle, metadata) as w:
-        cids = [w.channel(c.topic) for c in cols]
-        # Merge topics in time order (each is already sorted); ties keep topic order.
-        streams = [
-            zip(c.t_ns.tolist(), [i] * len(c), rows, strict=True)
-            for i, (c, rows) in enumerate(zip(cols, encoded, strict=True))
-        ]
-        add = w._writer.add_message
-        seq = 0
-        for t, i, data in heapq.merge(*streams, key=lambda r: (r[0], r[1])):
-            add(cids[i], t, data, t, seq)
-            seq += 1
-        w._seq = seq
+    schema_names = list(dict.fromkeys(schema_for_topic(c.topic) for c in cols))
+    schemas = [(i + 1, name, "jsonschema", json.dumps(json_schema(name)).encode())
+               for i, name in enumerate(schema_names)]
+    channels = [(i + 1, schema_names.index(schema_for_topic(c.topic)) + 1, c.topic, "json")
+                for i, c in enumerate(cols)]
+    # Merge topics in time order (each is sorted); ties keep the order topics were given.
+    t_all = np.concatenate([c.t_ns for c in cols]) if cols else np.zeros(0, np.int64)
+    cid_all = np.concatenate([np.full(len(c), i + 1) for i, c in enumerate(cols)]) if cols \
+        else np.zeros(0, np.int64)
+    order = np.lexsort((cid_all, t_all))
+    flat = [row for rows in encoded for row in rows]
+    payloads = [flat[i] for i in order.tolist()]
+    with AtomicFile(path) as out:
+        write_mcap_bulk(out.fh, schemas, channels, _run_metadata(vehicle, metadata),
+                        cid_all[order], t_all[order], payloads)
     return Path(path)
 
 
