@@ -45,6 +45,7 @@ class UniformSeries:
         outage_gaps: number of gaps longer than the allowed maximum (the series is cut there).
         filled_gaps: number of short gaps bridged by linear interpolation.
         short_segments: stretches dropped because they were too short to use.
+        nonfinite: input samples skipped for a NaN/inf time or value.
     """
 
     segments: list[np.ndarray]
@@ -52,6 +53,7 @@ class UniformSeries:
     outage_gaps: int
     filled_gaps: int
     short_segments: int
+    nonfinite: int = 0
 
     @property
     def n_samples(self) -> int:
@@ -77,6 +79,7 @@ def resample_uniform(t_s: np.ndarray, values: np.ndarray, dt_s: float = DEFAULT_
     if t.ndim != 1 or t.shape[0] != v2.shape[0]:
         raise InputError("resample: times and values differ in length")
     ok = np.isfinite(t) & np.all(np.isfinite(v2), axis=1)
+    nonfinite = int((~ok).sum())
     t, v2 = t[ok], v2[ok]
     if t.size and np.any(np.diff(t) <= 0):
         raise InputError("resample: times must be strictly increasing")
@@ -98,7 +101,7 @@ def resample_uniform(t_s: np.ndarray, values: np.ndarray, dt_s: float = DEFAULT_
             continue
         seg = np.column_stack([np.interp(grid, t[a:b], v2[a:b, k]) for k in range(v2.shape[1])])
         segs.append(seg if v.ndim > 1 else seg[:, 0])
-    return UniformSeries(segs, float(dt_s), int(cut.size), filled, short)
+    return UniformSeries(segs, float(dt_s), int(cut.size), filled, short, nonfinite)
 
 
 @dataclass(frozen=True)
@@ -419,7 +422,8 @@ class Identification:
     Attributes:
         receiver: the model in the ``data/receivers/`` format.
         x, y: per-axis results (East, North).
-        n_samples: grid samples used; outage_gaps, filled_gaps, short_segments: gap counts.
+        n_samples: grid samples used; outage_gaps, filled_gaps, short_segments: gap counts;
+        nonfinite: fixes skipped for NaN/inf values.
         cep95_m: 95% radius of the horizontal error, m: about the reference position when
             one was given (the paper's figure), else about the long-run mean.
         about_reference: whether ``cep95_m`` is about the reference.
@@ -436,6 +440,7 @@ class Identification:
     cep95_m: float
     duration_s: float
     about_reference: bool = False
+    nonfinite: int = 0
 
     def summary(self) -> str:
         def poles(a: AxisIdentification) -> str:
@@ -449,7 +454,9 @@ class Identification:
                 f"{poles(self.y)}; 95% radius {self.cep95_m:.2f} m "
                 f"{'about the reference' if self.about_reference else 'about the mean'} over "
                 f"{self.duration_s / 3600:.2f} h ({self.n_samples} samples, "
-                f"{self.outage_gaps} outage gaps skipped)")
+                f"{self.outage_gaps} outage gaps skipped"
+                + (f", {self.nonfinite} non-finite fixes skipped" if self.nonfinite else "")
+                + ")")
 
 
 def identify_receiver(t_s: np.ndarray, pos_en_m: np.ndarray, *, order: int = DEFAULT_ORDER,
@@ -535,4 +542,4 @@ def identify_receiver(t_s: np.ndarray, pos_en_m: np.ndarray, *, order: int = DEF
     )
     return Identification(rec, x, y, ser.n_samples, ser.outage_gaps, ser.filled_gaps,
                           ser.short_segments, r95, float(t[-1] - t[0]),
-                          reference_en_m is not None)
+                          reference_en_m is not None, ser.nonfinite)

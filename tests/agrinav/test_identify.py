@@ -108,6 +108,8 @@ def test_resample_counts_and_cuts_gaps():
     assert s.outage_gaps == 1 and s.filled_gaps == 1
     assert [seg.size for seg in s.segments] == [200, 100]
     np.testing.assert_allclose(s.segments[0][101], np.interp(101.0, t, v))
+    v[5] = np.nan  # counted, not silently dropped
+    assert resample_uniform(t, v).nonfinite == 1
 
 
 def test_identify_receiver_with_gaps_and_reference(haicom):
