@@ -552,6 +552,46 @@ class _Scan:
     log_times: dict[int, list[int]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     broken: str = ""
+    # A decompressed chunk waits for the message indexes that follow it in the file.
+    pending_chunk: bytes | None = None
+    pending_at: int = 0
+    pending_index: list[tuple[int, np.ndarray]] = field(default_factory=list)
+
+
+_INDEX_ENTRY = np.dtype([("t", "<u8"), ("offset", "<u8")])
+
+
+def _flush_chunk(scan: _Scan) -> None:
+    """Extract the pending chunk's messages: through its message indexes when they cover
+    the whole chunk (vectorized), else by walking its records."""
+    data, at, index = scan.pending_chunk, scan.pending_at, scan.pending_index
+    scan.pending_chunk, scan.pending_index = None, []
+    if data is None:
+        return
+    if index:
+        cids = np.concatenate([np.full(e.size, c, dtype=np.int64) for c, e in index])
+        entries = np.concatenate([e for _, e in index])
+        order = np.argsort(entries["offset"], kind="stable")
+        offs = entries["offset"][order].astype(np.int64)
+        cids = cids[order]
+        u8 = np.frombuffer(data, dtype=np.uint8)
+        if offs.size and offs[-1] + 31 <= u8.size and np.all(u8[offs] == 0x05):
+            lengths = u8[offs[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0]
+            chans = u8[offs[:, None] + np.arange(9, 11)].copy().view("<u2")[:, 0]
+            if int(np.sum(lengths.astype(np.int64) + 9)) == u8.size and np.array_equal(
+                    chans, cids):
+                times = entries["t"][order].astype(np.int64)
+                starts = (offs + 31).tolist()
+                ends = (offs + 9 + lengths.astype(np.int64)).tolist()
+                for cid in np.unique(cids).tolist():
+                    sel = np.flatnonzero(cids == cid).tolist()
+                    scan.payloads.setdefault(cid, []).extend(
+                        [data[starts[i]:ends[i]] for i in sel])
+                    scan.log_times.setdefault(cid, []).extend(times[sel].tolist())
+                return
+    note = _records(data, 0, len(data), scan, " inside a chunk")
+    if note:
+        scan.broken = scan.broken or f"chunk at byte {at} holds a {note}; kept what preceded it"
 
 
 def _prefixed_str(buf: bytes, pos: int) -> tuple[str, int]:
@@ -583,6 +623,17 @@ def _records(buf: bytes, pos: int, end: int, scan: _Scan, where: str) -> str:
         body = pos + 9
         if body + length > end:
             return f"truncated record (opcode {op:#04x}) at byte {pos}{where}"
+        if op == 0x07 and scan.pending_chunk is not None and not where:  # message index
+            cid = int.from_bytes(buf[body:body + 2], "little")
+            nbytes = int.from_bytes(buf[body + 2:body + 6], "little")
+            if 6 + nbytes <= length and nbytes % 16 == 0:
+                scan.pending_index.append(
+                    (cid, np.frombuffer(buf, dtype=_INDEX_ENTRY, count=nbytes // 16,
+                                        offset=body + 6)))
+            pos = body + length
+            continue
+        if not where:
+            _flush_chunk(scan)
         try:
             if op == 0x03:  # schema
                 sid = int.from_bytes(buf[body:body + 2], "little")
@@ -593,7 +644,7 @@ def _records(buf: bytes, pos: int, end: int, scan: _Scan, where: str) -> str:
                 topic, _ = _prefixed_str(buf, body + 4)
                 scan.channels[cid] = (topic, scan.schemas.get(sid, ""))
             elif op == 0x06:  # chunk
-                note = _chunk(buf, body, body + length, scan)
+                note = _chunk(buf, body, body + length, scan, pos)
                 if note:
                     scan.broken = scan.broken or f"chunk at byte {pos} {note}; skipped it"
             elif op == 0x0C:  # metadata
@@ -615,7 +666,7 @@ def _records(buf: bytes, pos: int, end: int, scan: _Scan, where: str) -> str:
     return ""
 
 
-def _chunk(buf: bytes, pos: int, end: int, scan: _Scan) -> str:
+def _chunk(buf: bytes, pos: int, end: int, scan: _Scan, at: int) -> str:
     usize = int.from_bytes(buf[pos + 16:pos + 24], "little")
     crc = int.from_bytes(buf[pos + 24:pos + 28], "little")
     comp, q = _prefixed_str(buf, pos + 28)
@@ -638,8 +689,8 @@ def _chunk(buf: bytes, pos: int, end: int, scan: _Scan) -> str:
         return "does not decompress"
     if crc and zlib.crc32(data) != crc:
         return "fails its CRC check"
-    note = _records(data, 0, len(data), scan, " inside a chunk")
-    return note and f"holds a {note}"
+    scan.pending_chunk, scan.pending_at, scan.pending_index = data, at, []
+    return ""
 
 
 def _scan(path: Path) -> _Scan:
@@ -653,6 +704,7 @@ def _scan(path: Path) -> _Scan:
         raise FormatError(f"{path}: not an MCAP file (bad magic bytes)")
     scan = _Scan()
     note = _records(buf, len(_MAGIC), len(buf), scan, "")
+    _flush_chunk(scan)
     if note:
         scan.broken = f"{path}: {note}; kept what was readable before it"
     elif scan.broken:
