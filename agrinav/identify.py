@@ -450,13 +450,15 @@ class Identification:
                                                f" (period {per:.1f} s)"))
             return ", ".join(parts)
 
+        stab = self.x.discrete.stabilized + self.y.discrete.stabilized
         return (f"order {self.x.model.order}; x poles {poles(self.x)}; y poles "
                 f"{poles(self.y)}; 95% radius {self.cep95_m:.2f} m "
                 f"{'about the reference' if self.about_reference else 'about the mean'} over "
                 f"{self.duration_s / 3600:.2f} h ({self.n_samples} samples, "
                 f"{self.outage_gaps} outage gaps skipped"
                 + (f", {self.nonfinite} non-finite fixes skipped" if self.nonfinite else "")
-                + ")")
+                + ")" + (f"; {stab} unstable poles pulled inside the unit circle (the capture "
+                         f"is too short or drifts)" if stab else ""))
 
 
 def identify_receiver(t_s: np.ndarray, pos_en_m: np.ndarray, *, order: int = DEFAULT_ORDER,
