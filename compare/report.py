@@ -13,14 +13,13 @@ import heapq
 import html
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agrinav.atomic import write_bytes_atomic
 from agrinav.errors import InputError
 from agrinav.frames import enu_to_geodetic
 from agrinav.runformat import RunWriter
@@ -44,19 +43,6 @@ class ReportFiles:
 
 
 # ------------------------------------------------------------------------ helpers
-
-
-def write_atomic(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder, then rename."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def ensure_dir(path: str | Path) -> Path:
@@ -378,10 +364,10 @@ def write_report(cmp: Comparison, out_dir: str | Path, figures: bool = True) -> 
         fig_dir.mkdir(exist_ok=True)
     for i, (cap, png) in enumerate(figs):
         name = f"figures/{i + 1:02d}.png"
-        write_atomic(d / name, png)
+        write_bytes_atomic(d / name, png)
         fig_files.append((cap, name))
-    mj = write_atomic(d / "metrics.json",
+    mj = write_bytes_atomic(d / "metrics.json",
                       (json.dumps(metrics_dict(cmp), indent=2) + "\n").encode())
-    md = write_atomic(d / "report.md", render_markdown(cmp, fig_files).encode())
-    ht = write_atomic(d / "report.html", render_html(cmp, figs).encode())
+    md = write_bytes_atomic(d / "report.md", render_markdown(cmp, fig_files).encode())
+    ht = write_bytes_atomic(d / "report.html", render_html(cmp, figs).encode())
     return ReportFiles(d, mj, md, ht, tuple(csvs), mcap, cmp.notes)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agrinav.atomic import write_bytes_atomic
 from agrinav.console import Progress
 from agrinav.errors import AgrinavError, InputError
 from compare import metrics as m
@@ -25,7 +26,7 @@ from compare.report import (
     ensure_dir,
     html_page,
     html_table,
-    write_atomic,
+    metrics_dict,
     write_report,
 )
 from compare.runner import Comparison, compare_run
@@ -331,8 +332,6 @@ def run_suite(drives: tuple[str, ...], out_dir: str | Path,
                 target = ddir if seed == 0 else ddir / f"seed-{seed}"
                 write_report(cmp, target, figures=figures and seed == 0)
                 comps.append(cmp)
-                from compare.report import metrics_dict
-
                 per_seed.setdefault(drive, []).append({"seed": seed, **metrics_dict(cmp)})
                 k += 1
                 bar.update(k)
@@ -498,8 +497,8 @@ def write_suite_report(res: SuiteResult, per_seed: dict[str, list[dict]]) -> Non
         body += ["<h2>Notes</h2><ul>"] + [f"<li>{_html.escape(n)}</li>" for n in res.notes]
         body.append("</ul>")
     root = res.out_dir
-    write_atomic(root / "report.md", ("\n".join(md) + "\n").encode())
-    write_atomic(root / "report.html",
+    write_bytes_atomic(root / "report.md", ("\n".join(md) + "\n").encode())
+    write_bytes_atomic(root / "report.html",
                  html_page("agrinav suite vs the paper's Table III", body).encode())
-    write_atomic(root / "suite.json",
+    write_bytes_atomic(root / "suite.json",
                  (json.dumps(suite_dict(res, per_seed), indent=2) + "\n").encode())
