@@ -201,7 +201,8 @@ def subspace_identify(segments: list[np.ndarray], order: int = DEFAULT_ORDER,
     if longest < 3 * i:
         raise EstimationError(
             f"identify: the longest gap-free stretch has {longest} samples; order {order} "
-            f"needs at least {3 * (order + 1)} (lower --order or use a longer capture)")
+            f"with {i} Hankel rows needs at least {3 * i} (lower --order or use a longer "
+            f"capture)")
     h = _hankel(segs, i)
     j = h.shape[1]
     h = h / np.sqrt(j)
@@ -222,7 +223,8 @@ def subspace_identify(segments: list[np.ndarray], order: int = DEFAULT_ORDER,
                               f"(singular values {np.array2string(sv[:order + 1], precision=3)})")
     gam = u[:, :order] * np.sqrt(sv[:order])
     gam_m = gam[:-1]
-    # State sequences in the basis Q[:i+1] (coefficients), eq. of the N4SID stochastic case.
+    # State sequences X_i = pinv(Gamma_i) Yf/Yp and X_{i+1} = pinv(Gamma_{i-1}) Yf-/Yp+,
+    # written as coefficients in the orthonormal row basis Q[:i+1].
     xi = np.zeros((order, i + 1))
     xi[:, :i] = np.linalg.pinv(gam) @ lf
     xi1 = np.linalg.pinv(gam_m) @ lo[i + 1:2 * i, :i + 1]
