@@ -93,3 +93,33 @@ def complementary2(omega_radps: float, zeta: float, dt_s: float) -> tuple[Iir, I
     bg, ag = bilinear([1.0, 0.0], den, fs)
     return (Iir(np.asarray(br), np.asarray(ar)),
             Iir(np.asarray(bg), np.asarray(ag), settle=False))
+
+
+class IirBank:
+    """A filter's running state over ``k`` channels in plain floats: the streaming path's
+    per-sample cost is Python arithmetic, not numpy calls on 3-element arrays. Same
+    recursion and start as :class:`IirStepper`."""
+
+    def __init__(self, f: Iir, k: int) -> None:
+        self.b = [float(v) for v in f.b]
+        self.a = [float(v) for v in f.a]
+        self.zi_unit = ([float(v) for v in lfilter_zi(f.b, f.a)] if f.settle
+                        else [0.0] * (len(self.a) - 1))
+        self.k = k
+        self.z: list[list[float]] | None = None
+
+    def step(self, x: list[float]) -> list[float]:
+        b, a = self.b, self.a
+        if self.z is None:
+            self.z = [[u * xj for xj in x] for u in self.zi_unit]
+        z = self.z
+        n = len(z)
+        out = []
+        for j in range(self.k):
+            xj = x[j]
+            y = b[0] * xj + z[0][j]
+            for i in range(n - 1):
+                z[i][j] = b[i + 1] * xj + z[i + 1][j] - a[i + 1] * y
+            z[n - 1][j] = b[n] * xj - a[n] * y
+            out.append(y)
+        return out

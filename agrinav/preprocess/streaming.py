@@ -19,6 +19,7 @@ stepped; speeds are held causally in both), so for the same messages the output 
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Mapping
 from typing import Any
@@ -29,8 +30,6 @@ from agrinav.config import Calibration, ReceiverModel, VehicleConfig
 from agrinav.frames import geodetic_to_enu, mounting_matrix, resolve_crs
 from agrinav.preprocess.attitude import (
     AttitudeFilterDesign,
-    roll_pitch_from_gravity,
-    vehicle_acceleration_tractor,
 )
 from agrinav.preprocess.build import (
     REQUIRED,
@@ -42,14 +41,9 @@ from agrinav.preprocess.build import (
     TOPIC_WHEEL,
 )
 from agrinav.preprocess.gps import GPS_FIX, GPS_VEL, velocity_components
-from agrinav.preprocess.iir import lowpass1
+from agrinav.preprocess.iir import IirBank, lowpass1
 from agrinav.preprocess.imu import (
-    accel_level,
-    euler_rates,
     mounting_rpy,
-    roll_pitch_from_unit_m,
-    specific_force_at_origin,
-    yaw_rate,
 )
 from agrinav.preprocess.magnetometer import MAG
 from agrinav.preprocess.settings import PreprocessSettings
@@ -74,20 +68,20 @@ class _ImuFilters:
 
     def __init__(self, dt_s: float, s: PreprocessSettings) -> None:
         self.dt_s = dt_s
-        self.gyro = lowpass1(s.gyro_tau_s, dt_s).stepper()
-        self.speed = lowpass1(s.speed_tau_s, dt_s).stepper()
+        self.gyro = IirBank(lowpass1(s.gyro_tau_s, dt_s), 3)
+        self.speed = IirBank(lowpass1(s.speed_tau_s, dt_s), 1)
         d = AttitudeFilterDesign.of(dt_s, s)
-        self.pre = d.prefilter.stepper()
-        self.ref = d.reference.stepper()
-        self.rate = d.rate.stepper()
+        self.pre = IirBank(d.prefilter, 2)
+        self.ref = IirBank(d.reference, 2)
+        self.rate = IirBank(d.rate, 2)
         self.t_prev: float | None = None
-        self.w_prev = np.zeros(3)
+        self.w_prev = [0.0, 0.0, 0.0]
         self.v_prev = 0.0
         self.min_still = max(int(round(s.standstill_min_s / dt_s)), 1)
         self.last_moving_t = -np.inf
         self.n_still = 0
-        self.still_sum = np.zeros(3)
-        self.bias = np.zeros(3)
+        self.still_sum = [0.0, 0.0, 0.0]
+        self.bias = [0.0, 0.0, 0.0]
 
 
 class StreamingPreprocessor:
@@ -116,6 +110,8 @@ class StreamingPreprocessor:
         self.s = settings or PreprocessSettings()
         self.mount = mounting_rpy(vehicle, calibration)
         self._mt = mounting_matrix(self.mount).T  # row vectors: v_t = v_case @ M^T
+        self._m_rows = [[float(x) for x in row] for row in mounting_matrix(self.mount)]
+        self._lever = [float(x) for x in vehicle.imu_lever_arm_m]
         self.delay_s = receiver.course_delay_s
         if calibration is not None and calibration.magnetometer is not None:
             self.delay_s = calibration.magnetometer.course_delay_s
@@ -274,54 +270,70 @@ class StreamingPreprocessor:
 
     def _imu_sample(self, t_s: float, f: Mapping[str, Any], v_held: float | None
                     ) -> list[Measurement]:
+        """One IMU sample: the batch path's math (build.imu_block, standstill.py,
+        attitude.py, imu.py) written out in floats, one sample at a time."""
         st = self._imu
         assert st is not None
         s = self.s
-        f_t = np.asarray(f["accel_mps2"], float)[None, :] @ self._mt
-        w_raw = np.asarray(f["gyro_radps"], float)[None, :] @ self._mt
-        if v_held is not None:  # standstill gyro bias, as standstill.py does for a run
+        m = self._m_rows
+        a_c = [float(v) for v in f["accel_mps2"]]
+        g_c = [float(v) for v in f["gyro_radps"]]
+        f_t = [m[i][0] * a_c[0] + m[i][1] * a_c[1] + m[i][2] * a_c[2] for i in range(3)]
+        w_raw = [m[i][0] * g_c[0] + m[i][1] * g_c[1] + m[i][2] * g_c[2] for i in range(3)]
+        if v_held is not None:  # standstill gyro bias (standstill.py)
             if abs(v_held) >= s.standstill_speed_mps:
                 st.last_moving_t = t_s
             elif t_s - st.last_moving_t >= s.standstill_trim_s:
                 st.n_still += 1
-                st.still_sum += w_raw[0]
+                for i in range(3):
+                    st.still_sum[i] += w_raw[i]
                 if st.n_still >= st.min_still:
-                    st.bias = st.still_sum / st.n_still
-        w_t = w_raw - st.bias
-        w_s = st.gyro.step(w_t[0])
-        v = float(st.speed.step(0.0 if v_held is None else v_held))
+                    st.bias = [v / st.n_still for v in st.still_sum]
+        w_t = [w_raw[i] - st.bias[i] for i in range(3)]
+        w_s = st.gyro.step(w_t)
+        v = st.speed.step([0.0 if v_held is None else v_held])[0]
         if st.t_prev is None:
-            w_dot = np.zeros(3)
+            w_dot = [0.0, 0.0, 0.0]
             v_dot = 0.0
         else:
             dt = t_s - st.t_prev
-            w_dot = (w_s - st.w_prev) / dt
+            w_dot = [(w_s[i] - st.w_prev[i]) / dt for i in range(3)]
             v_dot = (v - st.v_prev) / dt
-        st.t_prev, st.w_prev, st.v_prev = t_s, np.array(w_s), v
-        f_o = specific_force_at_origin(f_t, w_s[None, :], w_dot[None, :],
-                                       self.vehicle.imu_lever_arm_m)
-        g_t = f_o - vehicle_acceleration_tractor(w_s[None, :], np.array([v]),
-                                                 np.array([v_dot]))
-        acc = np.array([a[0] for a in roll_pitch_from_gravity(g_t)])
+        st.t_prev, st.w_prev, st.v_prev = t_s, w_s, v
+        r = self._lever
+        lev = _add(_cross(w_dot, r), _cross(w_s, _cross(w_s, r)))  # eq. (10) terms
+        f_o = [f_t[i] - lev[i] for i in range(3)]
+        # gravity reaction: minus the origin's [dv/dt, w_z v, -w_y v] (attitude.py)
+        gx, gy, gz = f_o[0] - v_dot, f_o[1] - w_s[2] * v, f_o[2] + w_s[1] * v
+        acc = [math.atan2(gy, gz), math.atan2(-gx, math.hypot(gy, gz))]
         pre = st.pre.step(acc)
-        rates = euler_rates(w_t, pre[None, 0], pre[None, 1])[0, :2]
-        ang = st.ref.step(acc) + st.rate.step(rates)
-        roll, pitch = float(ang[0]), float(ang[1])
+        sr, cr, tp = math.sin(pre[0]), math.cos(pre[0]), math.tan(pre[1])
+        turn = sr * w_t[1] + cr * w_t[2]
+        rates = [w_t[0] + turn * tp, cr * w_t[1] - sr * w_t[2]]  # eq. (8)-(9), 2 rows
+        ref = st.ref.step(acc)
+        rat = st.rate.step(rates)
+        roll, pitch = ref[0] + rat[0], ref[1] + rat[1]
         e = f.get("euler_rad")
         if e is not None:
-            e = np.asarray(e, dtype=float).reshape(-1)
-            if e.shape == (3,) and np.all(np.isfinite(e)):
-                r_u, p_u = roll_pitch_from_unit_m(e[None, :], self._mt.T)
-                roll, pitch = float(r_u[0]), float(p_u[0])
-        r1, p1 = np.array([roll]), np.array([pitch])
-        a_lvl = accel_level(f_o, r1, p1, s.gravity_mps2)[0]
-        out: list[Measurement] = [ImuRecord(t_s, f_t[0], w_raw[0], roll, pitch, a_lvl,
-                                            float(yaw_rate(w_t, r1, p1)[0]))]
-        m = f.get("mag")
-        if m is not None and np.asarray(m, dtype=float).shape == (3,):
-            m_t = np.asarray(m, dtype=float)[None, :] @ self._mt
+            e = [float(x) for x in np.asarray(e, dtype=float).reshape(-1)]
+            if len(e) == 3 and all(math.isfinite(x) for x in e):
+                sr, cr = math.sin(e[0]), math.cos(e[0])
+                sp, cp = math.sin(e[1]), math.cos(e[1])
+                bc = (-sp, sr * cp, cr * cp)  # the case's bottom row, yaw-free (imu.py)
+                b = [bc[0] * m[i][0] + bc[1] * m[i][1] + bc[2] * m[i][2] for i in range(3)]
+                roll = math.atan2(b[1], b[2])
+                pitch = -math.asin(min(1.0, max(-1.0, b[0])))
+        sr, cr, sp, cp = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch)
+        y = cr * f_o[1] - sr * f_o[2]
+        z = sr * f_o[1] + cr * f_o[2]
+        a_lvl = np.array([cp * f_o[0] + sp * z, y, -sp * f_o[0] + cp * z - s.gravity_mps2])
+        out: list[Measurement] = [ImuRecord(t_s, np.array(f_t), np.array(w_raw), roll, pitch,
+                                            a_lvl, (sr * w_t[1] + cr * w_t[2]) / cp)]
+        mag = f.get("mag")
+        if mag is not None and np.asarray(mag, dtype=float).shape == (3,):
+            m_t = np.asarray(mag, dtype=float)[None, :] @ self._mt
             if np.all(np.isfinite(m_t)):
-                out.extend(self._heading(t_s, m_t, r1, p1))
+                out.extend(self._heading(t_s, m_t, np.array([roll]), np.array([pitch])))
         return out
 
     def _heading(self, t_s: float, m_t: np.ndarray, r1: np.ndarray, p1: np.ndarray
@@ -353,3 +365,11 @@ def _int(v: Any, default: int) -> int:
     except (TypeError, ValueError):
         return default
     return int(f) if np.isfinite(f) else default
+
+
+def _cross(a: list[float], b: list[float]) -> list[float]:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _add(a: list[float], b: list[float]) -> list[float]:
+    return [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
