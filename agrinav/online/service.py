@@ -46,6 +46,7 @@ from agrinav.online.outputs import NmeaOutputs, OutputSpec
 from agrinav.online.sources import InputMessage, Source, SourceSpec, make_source
 from agrinav.trajectory import Estimate
 
+SWITCH_INTERVAL_S = 0.0005  # GIL hand-over while the session runs (Python's default: 5 ms)
 PRESTART_MAX = 20_000  # messages held before the frame is known (200 s of 100 Hz IMU)
 INPUT_QUEUE_MAX = 100_000
 COURSE_MIN_SPEED_MPS = 0.2  # below this the course follows the heading, not the velocity
@@ -229,7 +230,9 @@ class OnlineService:
         self._on_output = on_output
         self._status_stream = status_stream or sys.stderr
         self._receiver = config.receiver or load_receiver(config.vehicle.receiver)
-        self._inq: queue.Queue[Any] = queue.Queue(INPUT_QUEUE_MAX)
+        # SimpleQueue (C, lock-free for one consumer) bounded by hand: half the cost of
+        # queue.Queue per message
+        self._inq: queue.SimpleQueue[Any] = queue.SimpleQueue()
         all_replay = all(not s.live for s in config.sources)
         self._reorder = Reorderer(0.0 if all_replay else config.reorder_s)
         self._period_ns = int(round(1e9 / config.rate_hz))
@@ -270,6 +273,11 @@ class OnlineService:
             self._close_partial()
             raise
         self._started = True
+        # A thread waiting for the GIL (the estimator, the output thread) waits for up to the
+        # switch interval while another thread computes: 5 ms by default, the whole EKF
+        # budget. A shorter interval costs a little throughput and bounds that wait.
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self.outputs.start()
         if self.log is not None:
             self.log.start()
@@ -322,23 +330,26 @@ class OnlineService:
         parts: list[str] = []
         if self.log is not None:
             parts = [str(p) for p in self.log.close()]
+        if self._started:
+            sys.setswitchinterval(self._switch_interval)
+            self._started = False
         return OnlineSummary(self.health.snapshot(), tuple(parts), self.error)
 
     # ------------------------------------------------------------------ input side
 
     def _emit_live(self, m: InputMessage) -> None:
-        try:
-            self._inq.put_nowait(m)
-        except queue.Full:
+        if self._inq.qsize() >= INPUT_QUEUE_MAX:  # the estimator is far behind: shed load
             self.health.add("dropped")
+            return
+        self._inq.put(m)
 
     def _emit_blocking(self, m: InputMessage) -> None:
-        while not self.stop_event.is_set():
-            try:
-                self._inq.put(m, timeout=0.1)
+        """Replay waits for the estimator instead of dropping (back pressure)."""
+        while self._inq.qsize() >= INPUT_QUEUE_MAX:
+            if self.stop_event.wait(0.005):
                 return
-            except queue.Full:
-                continue
+        if not self.stop_event.is_set():
+            self._inq.put(m)
 
     def _inputs_exhausted(self) -> bool:
         return all(s.finite and s.finished.is_set() for s in self.sources)

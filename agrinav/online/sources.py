@@ -587,6 +587,9 @@ class ReplaySource(Source):
             raise InputError(f"{spec.path}: run has none of the input topics "
                              f"({', '.join(INPUT_TOPICS)})")
         self._cols = cols
+        # Per topic, once: (field, column, kind, rows where present or None if all are).
+        # Building each message's dict is then indexing only.
+        self._plan = [self._field_plan(c.data) for c in cols]
         t_all = np.concatenate([c.t_ns for c in cols])
         which = np.concatenate([np.full(len(c), i, dtype=np.int32) for i, c in enumerate(cols)])
         row = np.concatenate([np.arange(len(c)) for c in cols])
@@ -595,25 +598,32 @@ class ReplaySource(Source):
         self._which = which[order]
         self._row = row[order]
 
+    @staticmethod
+    def _field_plan(data: Mapping[str, np.ndarray]) -> list[tuple[str, Any, np.ndarray | None]]:
+        plan = []
+        for k, v in data.items():
+            if v.ndim == 2:
+                ok = np.all(np.isfinite(v), axis=1)
+                col: Any = v
+            elif v.dtype.kind == "f":
+                ok = np.isfinite(v)
+                col = v.tolist()  # Python floats: no per-message conversion
+            elif v.dtype.kind in "iu":
+                ok = v >= 0  # -1 marks an absent optional integer in the run format
+                col = v.tolist()
+            else:
+                ok = np.ones(v.shape[0], dtype=bool)
+                col = v
+            if not np.any(ok):
+                continue
+            plan.append((k, col, None if np.all(ok) else ok))
+        return plan
+
     def __len__(self) -> int:
         return int(self._t.size)
 
     def _fields(self, i: int, r: int) -> dict[str, Any]:
-        f: dict[str, Any] = {}
-        for k, v in self._cols[i].data.items():
-            x = v[r]
-            if v.ndim == 2:
-                if np.all(np.isfinite(x)):
-                    f[k] = x
-            elif v.dtype.kind == "f":
-                if math.isfinite(x):
-                    f[k] = float(x)
-            elif v.dtype.kind in "iu":
-                if x >= 0:  # -1 marks an absent optional integer in the run format
-                    f[k] = int(x)
-            else:
-                f[k] = x
-        return f
+        return {k: col[r] for k, col, ok in self._plan[i] if ok is None or ok[r]}
 
     def loop(self) -> None:
         # One message at a time: pacing is per message by nature.
