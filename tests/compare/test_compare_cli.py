@@ -29,6 +29,8 @@ def test_compare_a_run_writes_every_output(sim_run, tmp_path, capsys):
     assert ekf["status"] == "ok" and ekf["abs_cep95_m"] > 0 and ekf["realtime_factor"] > 1
     assert isinstance(ekf["rel_improvement_pct"], float)
     assert (out / "report.md").is_file() and (out / "estimates.mcap").is_file()
+    # the simulated magnetometer comes uncalibrated: it is calibrated on the run, and said so
+    assert any("calibrated on this run itself" in n for n in doc["notes"])
     assert "data:image/png;base64," in (out / "report.html").read_text()
 
 

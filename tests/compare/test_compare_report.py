@@ -80,3 +80,15 @@ def test_report_without_reference_is_still_written(fake_backends, tmp_path):
     page = files.report_html.read_text()
     assert "no RTK reference" in page and "data:image/png;base64," in page
     assert metrics_dict(cmp)["estimators"]["gps"]["wall_s"] is not None
+
+
+def test_an_outage_gets_its_zoomed_figure(drive_maker, fake_backends):
+    from compare.plots import outage_zooms
+
+    d = drive_maker(outage=(100.0, 160.0))
+    cmp = compare_stream(d.stream, d.reference, ["gps"], "outage")
+    zooms = outage_zooms(cmp)
+    assert [c for c, _ in zooms] == ["outage 1: 99-161 s"]
+    assert zooms[0][1][:4] == b"\x89PNG"
+    assert compare_stream(fake_backends.stream, fake_backends.reference, ["gps"],
+                          "none").outages_s == ()
