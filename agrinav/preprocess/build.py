@@ -270,7 +270,7 @@ def build_stream(run: Run, crs: str | None = None, calibration: Calibration | No
         if ic.has("mag"):
             mag_t = case_to_tractor(np.asarray(ic.data["mag"], dtype=float), mount)
             mag_heading = heading_block(t_imu, mag_t, imu.roll_rad, imu.pitch_rad,
-                                        calibration, tally)
+                                        calibration, tally, imu_design_dt_s(t_imu), s)
     for name, block in (("gps velocity", gps_vel), ("imu", imu), ("wheel speed", wheel),
                         ("radar speed", radar), ("hitch angle", hitch)):
         if block is None:

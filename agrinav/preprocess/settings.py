@@ -32,13 +32,17 @@ class PreprocessSettings:
         standstill_trim_s: ... once this long (s) after it last moved; the gyro's mean
             over such samples is its bias (:mod:`.standstill`).
         standstill_min_s: standstill time (s) needed before the bias estimate is used.
+        mag_norm_tau_s: time constant of the running mean of the corrected magnetic field's
+            magnitude, s ...
+        mag_norm_tolerance: ... a sample whose magnitude departs from it by more than this
+            fraction is disturbed (a passing power line, the loader): heading valid=False.
     """
 
     gravity_mps2: float = GRAVITY_MPS2
     gyro_tau_s: float = 0.3
     speed_tau_s: float = 0.3
     attitude_omega_radps: float = 0.25
-    attitude_zeta: float = 0.8
+    attitude_zeta: float = 1.0
     attitude_prefilter_tau_s: float = 1.0
     radar_window: int = 21
     radar_threshold_mps: float = 0.25
@@ -48,3 +52,5 @@ class PreprocessSettings:
     standstill_speed_mps: float = 0.05
     standstill_trim_s: float = 0.5
     standstill_min_s: float = 1.0
+    mag_norm_tau_s: float = 60.0
+    mag_norm_tolerance: float = 0.15

@@ -128,7 +128,7 @@ class StreamingPreprocessor:
         self._imu: _ImuFilters | None = None
         self._imu_pending: tuple[float, Mapping[str, Any], float | None] | None = None
         self._imu_dt = None if imu_rate_hz is None else 1.0 / float(imu_rate_hz)
-        self._mag_warned = False
+        self._mag_norm: IirBank | None = None
 
     @property
     def crs(self) -> str | None:
@@ -342,14 +342,23 @@ class StreamingPreprocessor:
         if cal is None or cal.magnetometer is None:
             self._tally.note(MAG, "magnetometer not calibrated: no magnetometer heading")
             return []
-        from agrinav.calibration.magnetometer import mag_heading_rad
+        from agrinav.calibration.magnetometer import corrected_field, mag_heading_rad
 
         psi = float(np.asarray(mag_heading_rad(m_t, r1, p1, cal.magnetometer),
                                dtype=float).reshape(-1)[0])
-        ok = bool(np.isfinite(psi))
-        if not ok:
+        finite = bool(np.isfinite(psi))
+        if not finite:
             self._tally.add(MAG, "flagged: heading not finite (valid=False)")
-        return [HeadingRecord(t_s, psi if ok else 0.0, ok, HeadingSource.MAGNETOMETER)]
+        norm = float(np.linalg.norm(corrected_field(m_t, cal.magnetometer)))
+        if self._mag_norm is None:
+            assert self._imu is not None
+            self._mag_norm = IirBank(lowpass1(self.s.mag_norm_tau_s, self._imu.dt_s), 1)
+        ref = self._mag_norm.step([norm])[0]
+        calm = abs(norm - ref) <= self.s.mag_norm_tolerance * abs(ref)
+        if finite and not calm:
+            self._tally.add(MAG, "flagged: field magnitude disturbed (valid=False)")
+        return [HeadingRecord(t_s, psi if finite else 0.0, finite and calm,
+                              HeadingSource.MAGNETOMETER)]
 
 
 def _float(v: Any) -> float:

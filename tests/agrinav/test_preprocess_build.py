@@ -272,3 +272,28 @@ def test_round_trip_through_a_run_file(drive, tmp_path):
     mem = build_stream(run, receiver=receiver())
     np.testing.assert_allclose(s.gps_pos.pos_enu_m, mem.gps_pos.pos_enu_m, atol=2e-3)
     np.testing.assert_allclose(s.imu.roll_rad, mem.imu.roll_rad, atol=1e-4)
+
+
+def test_calibrated_magnetometer_heading_and_disturbance(drive):
+    from agrinav.config import MagCalibration
+
+    run = make_run(drive)
+    imu = run.topics["/imu"]
+    earth_enu = np.array([0.0, 15.0, -50.0])  # uT: North and down
+    r = rot_rpy(drive["roll"], drive["pitch"], drive["yaw"])
+    m_t = np.einsum("nji,j->ni", r, earth_enu)
+    mag = m_t @ rot_rpy(*VEHICLE.imu_mounting_rpy_rad)  # case axes
+    bad = slice(6000, 6200)  # two seconds next to a power line: 40 % stronger field
+    mag[bad] *= 1.4
+    topics = dict(run.topics, **{"/imu": Columns("/imu", imu.t_ns, dict(imu.data, mag=mag))})
+    cal = Calibration(magnetometer=MagCalibration(course_delay_s=0.7))
+    s = build_stream(Run(run.path, run.vehicle, topics, {}, ReadReport()), calibration=cal,
+                     receiver=receiver())
+    h = s.mag_heading
+    assert h is not None and len(h) == len(imu)
+    assert s.gps_vel.delay_s == 0.7  # the calibration's delay wins over the receiver's
+    assert not h.valid[bad].any() and h.valid[:6000].all() and h.valid[6300:].all()
+    assert s.report.counts[("magnetometer", "flagged: field magnitude disturbed (valid=False)")
+                           ] == 200
+    err = np.rad2deg(np.angle(np.exp(1j * (h.heading_rad - drive["yaw"]))))[h.valid][2000:]
+    assert np.percentile(np.abs(err), 95) < 1.5  # tilt compensation with the filter's attitude

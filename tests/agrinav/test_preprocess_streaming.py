@@ -95,6 +95,7 @@ def test_gps_speed_hitch_heading_records_match_batch(pair):
     assert batch.mag_heading is not None and len(head) == len(batch.mag_heading)
     np.testing.assert_allclose([r.heading_rad for r in head], batch.mag_heading.heading_rad,
                                atol=1e-9)
+    np.testing.assert_array_equal([r.valid for r in head], batch.mag_heading.valid)
 
 
 def test_report_counts_match_batch(pair):
