@@ -143,6 +143,7 @@ class Startup:
         x = np.zeros(lay.n)
         c, s = math.cos(psi), math.sin(psi)
         x[3], x[4] = speed * c, speed * s
+        x[PSI] = psi
         from agrinav_ekf.model import _rp, _rz
 
         r = _rz(psi) @ (_rp(self.roll_rad, self.pitch_rad) @ self.lever)

@@ -1,0 +1,120 @@
+"""``agrinav run``: one back end over one run, the trajectory written as CSV, MCAP or GeoJSON.
+
+A thin parser over :func:`estimate_run` (read_run -> build_stream -> the back end through
+``compare.backends.run_backend``, implement track included) and
+:func:`agrinav.trajectory_io.write_trajectory`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from agrinav.console import EXIT_OK, summary, warn
+from agrinav.errors import InputError
+
+BACKEND_CHOICES = ("ekf", "ekf-smooth", "fg", "fg-batch", "gps")
+
+
+def resolve_backend(backend: str, smooth: bool, batch: bool, lag_s: float | None) -> str:
+    """The registry name from ``--backend`` and its modifiers (``--smooth`` with ekf means
+    ekf-smooth, ``--batch`` with fg means fg-batch); InputError on a mismatch."""
+    if backend not in BACKEND_CHOICES:
+        raise InputError(f"unknown backend '{backend}' (expected one of "
+                         f"{', '.join(BACKEND_CHOICES)})")
+    family = backend.split("-")[0]
+    if smooth and family != "ekf":
+        raise InputError(f"--smooth applies to the ekf backend, not '{backend}'")
+    if batch and family != "fg":
+        raise InputError(f"--batch applies to the fg backend, not '{backend}'")
+    if lag_s is not None:
+        if family != "fg":
+            raise InputError(f"--lag applies to the fg backend, not '{backend}'")
+        if not (math.isfinite(lag_s) and lag_s > 0):
+            raise InputError(f"--lag must be a positive number of seconds, got {lag_s:g}")
+    if smooth:
+        return "ekf-smooth"
+    if batch:
+        return "fg-batch"
+    return backend
+
+
+def estimate_run(run_path: str | Path, backend: str, lag_s: float | None = None,
+                 crs: str | None = None, calibration_path: str | Path | None = None):
+    """Read a run, build its measurement stream and run one back end on it.
+
+    Args:
+        run_path: the run's MCAP file.
+        backend: registry name (``ekf``, ``ekf-smooth``, ``fg``, ``fg-batch``, ``gps``).
+        lag_s: ``fg`` fixed lag, s (None: the smoother's default).
+        crs: global frame (None: UTM zone of the first fix).
+        calibration_path: calibration JSON (None: the run's stored calibration, if any).
+
+    Returns:
+        (the ``compare.backends.BackendRun``, the stream, the run).
+    """
+    from agrinav.config import load_calibration
+    from agrinav.preprocess import build_stream
+    from agrinav.runformat import read_run
+    from compare.backends import run_backend
+
+    cal = load_calibration(calibration_path) if calibration_path is not None else None
+    run = read_run(run_path)
+    if run.get("/gps/fix") is None:
+        raise InputError(f"{run_path}: run has no /gps/fix messages (every back end needs the "
+                         "cheap receiver's fixes)")
+    stream = build_stream(run, crs=crs, calibration=cal)
+    return run_backend(backend, stream, lag_s), stream, run
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="estimate a run's trajectory with one back end (CSV, MCAP or GeoJSON out)",
+        description="Run one back end on a run through the front end and write the tractor "
+        "trajectory (and the implement's when the run has a hitch angle): .csv (DESIGN.md's "
+        "trajectory CSV), .mcap (/estimate/<backend>/fix in foxglove.LocationFix plus "
+        "/estimate/<backend>/state) or .geojson (LineStrings with times).",
+    )
+    p.add_argument("run", metavar="RUN.mcap", help="the run to estimate")
+    p.add_argument("-o", "--out", required=True, metavar="TRAJ",
+                   help="output file: .csv, .mcap or .geojson")
+    p.add_argument("--backend", default="ekf", metavar="NAME",
+                   help=f"back end: {', '.join(BACKEND_CHOICES)} (default ekf)")
+    p.add_argument("--smooth", action="store_true",
+                   help="ekf: add the Rauch-Tung-Striebel backward pass (= ekf-smooth)")
+    p.add_argument("--batch", action="store_true",
+                   help="fg: smooth the whole run (= fg-batch)")
+    p.add_argument("--lag", type=float, default=None, metavar="S",
+                   help="fg: fixed-lag window, s (default: the smoother's own)")
+    p.add_argument("--crs", default=None, metavar="CRS",
+                   help="global frame, any projected CRS such as EPSG:2393 (default: the UTM "
+                   "zone of the first fix)")
+    p.add_argument("--calibration", default=None, metavar="CAL.json",
+                   help="calibration JSON from 'agrinav calibrate' (default: the run's stored "
+                   "one, if any)")
+    p.add_argument("--quiet", action="store_true", help="no notes on stderr")
+    p.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    from agrinav.trajectory_io import format_of, write_trajectory
+
+    name = resolve_backend(args.backend, args.smooth, args.batch, args.lag)
+    format_of(args.out)  # refuse an unknown output format before the work
+    result, stream, run = estimate_run(args.run, name, args.lag, args.crs, args.calibration)
+    traj = result.trajectory
+    if not len(traj):
+        raise InputError(f"{args.run}: back end '{name}' produced no estimates")
+    if not args.quiet:
+        for line in stream.report.lines():
+            warn(f"note: {line}")
+    path = write_trajectory(args.out, traj, run.vehicle)
+    span = float(traj.t_s[-1] - traj.t_s[0]) if len(traj) > 1 else 0.0
+    dr = int(traj.dead_reckoning.sum()) if traj.dead_reckoning is not None else 0
+    rtf = span / result.wall_s if result.wall_s > 0 else float("inf")
+    implement = "with implement" if traj.implement_pos_enu_m is not None else "no implement"
+    summary(f"{name}: {len(traj)} estimates over {span:.0f} s ({rtf:.0f}x real time), "
+            f"{dr} dead-reckoning, {implement} -> {path}")
+    return EXIT_OK

@@ -1,0 +1,319 @@
+"""Trajectory files (DESIGN.md "Log format"): CSV, MCAP and GeoJSON writers and readers.
+
+- CSV, one row per estimate: ``t_s,lat_deg,lon_deg,alt_m,east_m,north_m,up_m,ve_mps,vn_mps,
+  vu_mps,heading_rad,sigma_east_m,sigma_north_m`` (``t_s`` UNIX seconds), then, when the
+  trajectory has them, ``impl_lat_deg,impl_lon_deg,impl_alt_m,impl_east_m,impl_north_m,
+  impl_up_m`` and ``dead_reckoning`` (0/1). Unknown values are empty fields.
+- MCAP: ``/estimate/<name>/fix`` in Foxglove's ``foxglove.LocationFix`` (a run opens on a
+  map in Foxglove) and ``/estimate/<name>/state`` (``agrinav.EstimateState``); the CRS
+  travels in metadata ``agrinav.trajectory``.
+- GeoJSON: a FeatureCollection with the tractor track and, when present, the implement
+  track as LineStrings ``[lon, lat, alt]``; properties hold the estimator name, the CRS and
+  the UNIX time of every vertex (``times_s``).
+
+Every writer writes to a temporary name and renames it when complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from agrinav.atomic import AtomicFile
+from agrinav.config import VehicleConfig
+from agrinav.errors import FormatError, InputError
+from agrinav.frames import enu_to_geodetic, geodetic_to_enu, utm_crs_for
+from agrinav.trajectory import Trajectory
+
+CSV_COLUMNS: tuple[str, ...] = (
+    "t_s", "lat_deg", "lon_deg", "alt_m", "east_m", "north_m", "up_m", "ve_mps", "vn_mps",
+    "vu_mps", "heading_rad", "sigma_east_m", "sigma_north_m",
+)
+IMPLEMENT_COLUMNS: tuple[str, ...] = (
+    "impl_lat_deg", "impl_lon_deg", "impl_alt_m", "impl_east_m", "impl_north_m", "impl_up_m",
+)
+DR_COLUMN = "dead_reckoning"
+TRAJECTORY_METADATA = "agrinav.trajectory"
+FORMATS: tuple[str, ...] = ("csv", "mcap", "geojson")
+
+# decimals per CSV column: finer than anything the estimators resolve
+_DECIMALS = {"t_s": 6, "lat_deg": 9, "lon_deg": 9, "impl_lat_deg": 9, "impl_lon_deg": 9,
+             "heading_rad": 7}
+
+
+def format_of(path: str | Path) -> str:
+    """The trajectory format from the file name (``.csv``, ``.mcap``, ``.geojson``/``.json``)."""
+    suffix = Path(path).suffix.lower()
+    fmt = {".csv": "csv", ".mcap": "mcap", ".geojson": "geojson", ".json": "geojson"}.get(suffix)
+    if fmt is None:
+        raise InputError(f"{path}: unknown trajectory format '{suffix or '(none)'}' (expected "
+                         ".csv, .mcap or .geojson)")
+    return fmt
+
+
+def _unix_s(traj: Trajectory) -> np.ndarray:
+    return traj.t0_ns * 1e-9 + np.asarray(traj.t_s, dtype=float)
+
+
+def _t_ns(traj: Trajectory) -> np.ndarray:
+    return traj.t0_ns + np.rint(np.asarray(traj.t_s) * 1e9).astype(np.int64)
+
+
+def _geo(pos_enu_m: np.ndarray, crs: str) -> np.ndarray:
+    if len(pos_enu_m) == 0:
+        return np.zeros((0, 3))
+    return enu_to_geodetic(pos_enu_m, crs)
+
+
+def _table(traj: Trajectory) -> tuple[list[str], np.ndarray]:
+    """Column names and the (K, C) float table of a trajectory (NaN where unknown)."""
+    pos = np.asarray(traj.pos_enu_m, dtype=float)
+    geo = _geo(pos, traj.crs)
+    sig = (np.asarray(traj.sigma_en_m, dtype=float) if traj.sigma_en_m is not None
+           else np.full((len(traj), 2), np.nan))
+    cols = [_unix_s(traj)[:, None], geo, pos, np.asarray(traj.vel_enu_mps, dtype=float),
+            np.asarray(traj.heading_rad, dtype=float)[:, None], sig]
+    names = list(CSV_COLUMNS)
+    if traj.implement_pos_enu_m is not None:
+        imp = np.asarray(traj.implement_pos_enu_m, dtype=float)
+        cols += [_geo(imp, traj.crs), imp]
+        names += IMPLEMENT_COLUMNS
+    if traj.dead_reckoning is not None:
+        cols.append(np.asarray(traj.dead_reckoning, dtype=float)[:, None])
+        names.append(DR_COLUMN)
+    return names, np.hstack(cols) if len(traj) else np.zeros((0, len(names)))
+
+
+def write_trajectory_csv(path: str | Path, traj: Trajectory) -> Path:
+    """Write the trajectory CSV (see the module note); returns the path."""
+    names, table = _table(traj)
+    fmts = []
+    for n in names:
+        if n == DR_COLUMN:
+            fmts.append("%d")
+        else:
+            fmts.append(f"%.{_DECIMALS.get(n, 4)}f")
+    lines = [",".join(names)]
+    fin = np.isfinite(table)
+    for row, ok in zip(table.tolist(), fin.tolist(), strict=True):
+        # one formatted line per estimate: a CSV writer's loop by nature
+        lines.append(",".join(f % v if k else "" for f, v, k in zip(fmts, row, ok,
+                                                                   strict=True)))
+    with AtomicFile(path) as out:
+        out.fh.write(("\n".join(lines) + "\n").encode())
+    return Path(path)
+
+
+def _col(rows: list[list[str]], header: list[str], name: str, path: Path) -> np.ndarray:
+    j = header.index(name)
+    out = np.empty(len(rows))
+    for i, r in enumerate(rows):
+        try:
+            out[i] = float(r[j]) if r[j] != "" else np.nan
+        except (ValueError, IndexError):
+            raise FormatError(f"{path}: line {i + 2}: column '{name}' is not a number "
+                              f"(got {r[j] if j < len(r) else '(missing)'!r})") from None
+    return out
+
+
+def read_trajectory_csv(path: str | Path, crs: str | None = None, name: str | None = None
+                        ) -> Trajectory:
+    """Read a trajectory CSV back.
+
+    Args:
+        path: the file.
+        crs: the projected CRS of its east/north columns; default the UTM zone of the first
+            row's latitude/longitude.
+        name: estimator name (default the file's stem).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise FormatError(f"{p}: empty file (expected a header: {','.join(CSV_COLUMNS)})")
+    header, body = rows[0], [r for r in rows[1:] if r]
+    missing = [c for c in CSV_COLUMNS if c not in header]
+    if missing:
+        raise FormatError(f"{p}: line 1: missing columns {', '.join(missing)}")
+    c = {n: _col(body, header, n, p) for n in header if n}
+    t_unix = c["t_s"]
+    if np.any(~np.isfinite(t_unix)) or np.any(np.diff(t_unix) <= 0):
+        raise FormatError(f"{p}: t_s must be finite and increasing")
+    t0_ns = int(math.floor(t_unix[0])) * 1_000_000_000 if t_unix.size else 0
+    if crs is None:
+        crs = utm_crs_for(c["lat_deg"][0], c["lon_deg"][0]) if t_unix.size else "EPSG:32635"
+    imp = None
+    if all(k in c for k in IMPLEMENT_COLUMNS):
+        imp = np.column_stack([c["impl_east_m"], c["impl_north_m"], c["impl_up_m"]])
+    dr = c[DR_COLUMN].astype(bool) if DR_COLUMN in c else None
+    return Trajectory(
+        name=name or p.stem, t0_ns=t0_ns, crs=crs, t_s=t_unix - t0_ns * 1e-9,
+        pos_enu_m=np.column_stack([c["east_m"], c["north_m"], c["up_m"]]),
+        vel_enu_mps=np.column_stack([c["ve_mps"], c["vn_mps"], c["vu_mps"]]),
+        heading_rad=c["heading_rad"],
+        sigma_en_m=np.column_stack([c["sigma_east_m"], c["sigma_north_m"]]),
+        implement_pos_enu_m=imp, dead_reckoning=dr)
+
+
+# ------------------------------------------------------------------------------ MCAP
+
+
+def _fix_payloads(traj: Trajectory, t_ns: np.ndarray, geo: np.ndarray) -> list[bytes]:
+    sig = np.asarray(traj.sigma_en_m, dtype=float)
+    known = np.all(np.isfinite(sig), axis=1)
+    var = np.where(known[:, None], sig * sig, 0.0)
+    tmpl = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":%s,"latitude":%.9f,'
+            '"longitude":%.9f,"altitude":%.4f,"position_covariance":[%.6f,0,0,0,%.6f,0,0,0,'
+            '0],"position_covariance_type":%d}')
+    frame = json.dumps(traj.name)
+    # one JSON message per estimate; %-templates keep the per-row cost low
+    return [(tmpl % (tn // 1_000_000_000, tn % 1_000_000_000, frame, g[0], g[1], g[2], v[0],
+                     v[1], 2 if k else 0)).encode()
+            for tn, g, v, k in zip(t_ns.tolist(), geo.tolist(), var.tolist(), known.tolist(),
+                                   strict=True)]
+
+
+def _state_payloads(traj: Trajectory, t_ns: np.ndarray) -> list[bytes]:
+    sig = np.asarray(traj.sigma_en_m, dtype=float)
+    dr = (np.asarray(traj.dead_reckoning, dtype=bool) if traj.dead_reckoning is not None
+          else np.zeros(len(traj), dtype=bool))
+    imp = traj.implement_pos_enu_m
+    out = []
+    for i, tn in enumerate(t_ns.tolist()):
+        p, v = traj.pos_enu_m[i], traj.vel_enu_mps[i]
+        msg = ('{"t_ns":%d,"pos_enu_m":[%.4f,%.4f,%.4f],"vel_enu_mps":[%.4f,%.4f,%.4f],'
+               '"heading_rad":%.7f,"dead_reckoning":%d'
+               % (tn, p[0], p[1], p[2], v[0], v[1], v[2], traj.heading_rad[i], int(dr[i])))
+        if np.all(np.isfinite(sig[i])):
+            msg += ',"sigma_east_m":%.4f,"sigma_north_m":%.4f' % (sig[i, 0], sig[i, 1])
+        if imp is not None and np.all(np.isfinite(imp[i])):
+            msg += ',"implement_pos_enu_m":[%.4f,%.4f,%.4f]' % tuple(imp[i])
+        out.append((msg + "}").encode())
+    return out
+
+
+def write_trajectory_mcap(path: str | Path, traj: Trajectory,
+                          vehicle: VehicleConfig | None = None) -> Path:
+    """Write ``/estimate/<name>/fix`` (LocationFix) and ``/estimate/<name>/state``."""
+    from agrinav.runformat import RunWriter
+
+    if not np.all(np.isfinite(traj.pos_enu_m)):
+        raise InputError(f"{path}: the trajectory has non-finite positions")
+    t_ns = _t_ns(traj)
+    geo = _geo(np.asarray(traj.pos_enu_m, dtype=float), traj.crs)
+    fixes = _fix_payloads(traj, t_ns, geo)
+    states = _state_payloads(traj, t_ns)
+    meta = {TRAJECTORY_METADATA: {"name": traj.name, "crs": traj.crs,
+                                  "t0_ns": str(traj.t0_ns)}}
+    fix_topic, state_topic = f"/estimate/{traj.name}/fix", f"/estimate/{traj.name}/state"
+    with RunWriter(path, vehicle, meta) as w:
+        for tn, fb, sb in zip(t_ns.tolist(), fixes, states, strict=True):
+            w.write(fix_topic, tn, fb)
+            w.write(state_topic, tn, sb)
+    return Path(path)
+
+
+def read_trajectory_mcap(path: str | Path, name: str | None = None) -> Trajectory:
+    """Read ``/estimate/<name>/state`` back (the only estimator in the file if ``name`` is
+    None)."""
+    from agrinav.runformat import read_run
+
+    run = read_run(path)
+    names = sorted(t.split("/")[2] for t in run.topics
+                   if t.startswith("/estimate/") and t.endswith("/state"))
+    if name is None:
+        if len(names) != 1:
+            raise FormatError(f"{path}: expected one estimator's /estimate/<name>/state, found "
+                              f"{names or 'none'}")
+        name = names[0]
+    st = run.get(f"/estimate/{name}/state")
+    if st is None:
+        raise FormatError(f"{path}: no /estimate/{name}/state messages")
+    meta = run.metadata.get(TRAJECTORY_METADATA, {})
+    crs = meta.get("crs")
+    if not crs:
+        raise FormatError(f"{path}: metadata {TRAJECTORY_METADATA} has no 'crs'")
+    t0_ns = int(meta.get("t0_ns", int(st.t_ns[0])))
+    imp = st["implement_pos_enu_m"] if st.has("implement_pos_enu_m") else None
+    return Trajectory(name, t0_ns, crs, (st.t_ns - t0_ns) * 1e-9, st["pos_enu_m"],
+                      st["vel_enu_mps"], st["heading_rad"],
+                      np.column_stack([st["sigma_east_m"], st["sigma_north_m"]]), imp,
+                      st["dead_reckoning"].astype(bool) if "dead_reckoning" in st else None)
+
+
+# --------------------------------------------------------------------------- GeoJSON
+
+
+def _line(name: str, role: str, geo: np.ndarray, t_unix: np.ndarray, crs: str) -> dict:
+    ok = np.all(np.isfinite(geo), axis=1)
+    return {
+        "type": "Feature",
+        "geometry": {"type": "LineString",
+                     "coordinates": [[round(lon, 9), round(lat, 9), round(alt, 3)]
+                                     for lat, lon, alt in geo[ok].tolist()]},
+        "properties": {"estimator": name, "track": role, "crs": crs,
+                       "t_start_s": float(t_unix[ok][0]) if ok.any() else None,
+                       "t_end_s": float(t_unix[ok][-1]) if ok.any() else None,
+                       "times_s": [round(t, 6) for t in t_unix[ok].tolist()]},
+    }
+
+
+def write_trajectory_geojson(path: str | Path, traj: Trajectory) -> Path:
+    """Tractor (and implement) tracks as GeoJSON LineStrings with per-vertex times."""
+    t_unix = _unix_s(traj)
+    feats = [_line(traj.name, "tractor", _geo(np.asarray(traj.pos_enu_m, float), traj.crs),
+                   t_unix, traj.crs)]
+    if traj.implement_pos_enu_m is not None:
+        feats.append(_line(traj.name, "implement",
+                           _geo(np.asarray(traj.implement_pos_enu_m, float), traj.crs),
+                           t_unix, traj.crs))
+    doc = {"type": "FeatureCollection", "features": feats}
+    with AtomicFile(path) as out:
+        out.fh.write(json.dumps(doc, separators=(",", ":")).encode())
+    return Path(path)
+
+
+def read_trajectory_geojson(path: str | Path) -> tuple[Trajectory, np.ndarray | None]:
+    """The tractor track back as a Trajectory (positions only: velocity, heading and sigma
+    are NaN) and the implement track (K, 3) in the same CRS, or None."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        feats = {f["properties"]["track"]: f for f in doc["features"]}
+        tractor = feats["tractor"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise FormatError(f"{p}: not a trajectory GeoJSON ({exc})") from None
+
+    def enu(f: dict) -> tuple[np.ndarray, np.ndarray]:
+        c = np.asarray(f["geometry"]["coordinates"], dtype=float).reshape(-1, 3)
+        return geodetic_to_enu(c[:, 1], c[:, 0], c[:, 2], crs), np.asarray(
+            f["properties"]["times_s"], dtype=float)
+
+    crs = tractor["properties"]["crs"]
+    pos, t = enu(tractor)
+    t0_ns = int(math.floor(t[0])) * 1_000_000_000 if t.size else 0
+    nan3 = np.full((t.size, 3), np.nan)
+    traj = Trajectory(tractor["properties"]["estimator"], t0_ns, crs, t - t0_ns * 1e-9, pos,
+                      nan3, np.full(t.size, np.nan), np.full((t.size, 2), np.nan))
+    imp = enu(feats["implement"])[0] if "implement" in feats else None
+    return traj, imp
+
+
+def write_trajectory(path: str | Path, traj: Trajectory, vehicle: VehicleConfig | None = None
+                     ) -> Path:
+    """Write a trajectory in the format its file name says (``.csv``, ``.mcap``,
+    ``.geojson``)."""
+    fmt = format_of(path)
+    if fmt == "csv":
+        return write_trajectory_csv(path, traj)
+    if fmt == "mcap":
+        return write_trajectory_mcap(path, traj, vehicle)
+    return write_trajectory_geojson(path, traj)
