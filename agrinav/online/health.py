@@ -103,6 +103,10 @@ class HealthSnapshot:
     dead_reckoning: bool
     log_messages: int
     log_files: int
+    extrapolated: int = 0
+    log_dropped: int = 0
+    reconnects: int = 0
+    notes: dict[str, int] = field(default_factory=dict)
 
     def sensor(self, topic: str) -> SensorState | None:
         for s in self.sensors:
@@ -137,6 +141,7 @@ class Health:
     dropped: int = 0
     late: int = 0
     estimates: int = 0
+    extrapolated: int = 0
     outputs: int = 0
     output_clients: int = 0
     lag_s: float = math.nan
@@ -225,6 +230,8 @@ class Health:
                 latency_max_s=self.latency.max_s if self.latency.n else math.nan,
                 lag_s=self.lag_s, gps_outage=gps_out, dead_reckoning=self.dead_reckoning,
                 log_messages=self.log_messages, log_files=self.log_files,
+                extrapolated=self.extrapolated, log_dropped=self.log_dropped,
+                reconnects=self.reconnects, notes=dict(self.notes),
             )
 
     def status_line(self, now_mono: float | None = None) -> str:

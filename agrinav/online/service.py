@@ -14,7 +14,11 @@ Threads (the estimator has one of its own and never waits on output):
 Output timing: a GGA/RMC/VTG set is sent for the first estimate at or after each multiple
 of ``1/rate_hz`` s of estimate time, at once (not on a wall-clock timer), so the latency
 from the input that completed the estimate to the sentences leaving is only processing
-time. The back end is made when its frame is known: at the first message when ``crs`` is
+time. A back end that estimates less often than that (the smoother, at its keyframes)
+is bridged: when an input passes an output epoch with no estimate for it, the last
+estimate advanced by its velocity is sent for that epoch (for at most 1 s, then nothing
+until the next estimate; the output thread then sends "no fix" sets). The back end is made
+when its frame is known: at the first message when ``crs`` is
 given, else at the first GPS fix (the UTM zone of that fix); messages before it are held
 (up to :data:`PRESTART_MAX`) and then replayed into the estimator.
 """
@@ -29,7 +33,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any, Protocol, TextIO
 
@@ -50,6 +54,7 @@ SWITCH_INTERVAL_S = 0.0005  # GIL hand-over while the session runs (Python's def
 PRESTART_MAX = 20_000  # messages held before the frame is known (200 s of 100 Hz IMU)
 INPUT_QUEUE_MAX = 100_000
 COURSE_MIN_SPEED_MPS = 0.2  # below this the course follows the heading, not the velocity
+MAX_EXTRAPOLATION_NS = 1_000_000_000  # advance the last estimate by at most 1 s
 
 
 class OutputPoint(Enum):
@@ -240,6 +245,8 @@ class OnlineService:
         self._setup: StreamSetup | None = None
         self._prestart: deque[InputMessage] = deque()
         self._next_out_ns = -(2**62)
+        self._next_state_log_ns = -(2**62)
+        self._last_est: Estimate | None = None
         self._newest_in_ns = -(2**62)
         self._gps_quality = 1
         self._gps_sats = -1
@@ -455,18 +462,43 @@ class OnlineService:
             ests = self._pipeline.push(m.topic, m.t_ns, m.fields)
         except AgrinavError as exc:  # a rejected measurement: count it, keep going
             self.health.note(f"estimator: {exc}")
-            return
+            ests = []
         for e in ests:
             self._on_estimate(e, m.recv_ns)
+        last = self._last_est
+        if last is not None and m.t_ns >= self._next_out_ns:
+            # An output epoch passed with no estimate for it (a back end that estimates at
+            # keyframes only): send the last estimate advanced by its velocity.
+            epoch_ns = m.t_ns // self._period_ns * self._period_ns
+            last_ns = self._est_t_ns(last)
+            if 0 < epoch_ns - last_ns <= MAX_EXTRAPOLATION_NS:
+                dt = (epoch_ns - last_ns) * 1e-9
+                vel = np.asarray(last.vel_enu_mps, dtype=float)
+                pred = replace(last, t_s=last.t_s + dt,
+                               pos_enu_m=np.asarray(last.pos_enu_m, dtype=float) + vel * dt)
+                self._emit(pred, epoch_ns, m.recv_ns, predicted=True)
+                self.health.add("extrapolated")
+
+    def _est_t_ns(self, e: Estimate) -> int:
+        assert self._setup is not None
+        return self._setup.t0_ns + int(round(e.t_s * 1e9))
 
     def _on_estimate(self, e: Estimate, recv_ns: int) -> None:
+        t_ns = self._est_t_ns(e)
+        self.health.add("estimates")
+        self._last_est = e
+        if t_ns >= self._next_out_ns:
+            self._emit(e, t_ns, recv_ns)
+        elif self.log is not None and t_ns >= self._next_state_log_ns:
+            self._log_state(t_ns, e, None)
+            self._next_state_log_ns = (t_ns // self._period_ns + 1) * self._period_ns
+
+    def _emit(self, e: Estimate, t_ns: int, recv_ns: int, predicted: bool = False) -> None:
+        """Send one NMEA set for estimate ``e`` at ``t_ns`` and log it (the state only when
+        ``e`` is the back end's, not ``predicted`` from it)."""
         setup = self._setup
         assert setup is not None
-        t_ns = setup.t0_ns + int(round(e.t_s * 1e9))
         h = self.health
-        h.add("estimates")
-        if t_ns < self._next_out_ns:
-            return
         self._next_out_ns = (t_ns // self._period_ns + 1) * self._period_ns
         h.set(lag_s=(self._newest_in_ns - t_ns) * 1e-9, dead_reckoning=bool(e.dead_reckoning))
         pos = np.asarray(e.pos_enu_m, dtype=float)
@@ -490,7 +522,11 @@ class OnlineService:
         assert self.outputs is not None
         self.outputs.send(nmea_block(fix), recv_ns)
         if self.log is not None:
-            self._log_estimate(t_ns, fix, e, pos)
+            self._log_fix(t_ns, fix, e)
+            if not predicted and t_ns >= self._next_state_log_ns:
+                self._log_state(t_ns, e, pos if self.config.point is OutputPoint.IMPLEMENT
+                                else None)
+                self._next_state_log_ns = self._next_out_ns
         if self._on_output is not None:
             self._on_output(fix, e)
 
@@ -504,21 +540,26 @@ class OnlineService:
         return np.asarray(working_point_enu(pos[None, :], np.array([heading_rad]),
                                             np.array([hitch]), self.config.vehicle.hitch))[0]
 
-    def _log_estimate(self, t_ns: int, fix: OutputFix, e: Estimate, point: np.ndarray) -> None:
+    def _log_fix(self, t_ns: int, fix: OutputFix, e: Estimate) -> None:
+        """The fix as sent (Foxglove LocationFix, so the log opens on a map)."""
         assert self.log is not None
-        name = self._pipeline.name if self._pipeline is not None else self.config.backend
         sig = np.asarray(e.sigma_en_m, dtype=float)
         cov = [0.0] * 9
         cov_type = 0
         if sig.shape == (2,) and np.all(np.isfinite(sig)):
             cov[0], cov[4] = float(sig[0]) ** 2, float(sig[1]) ** 2
             cov_type = 2  # diagonal known
-        self.log.put(f"/estimate/{name}/fix", t_ns, {
+        self.log.put(f"/estimate/{self._name}/fix", t_ns, {
             "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
             "frame_id": self.config.point.value,
             "latitude": fix.lat_deg, "longitude": fix.lon_deg, "altitude": fix.alt_m,
             "position_covariance": cov, "position_covariance_type": cov_type,
         })
+
+    def _log_state(self, t_ns: int, e: Estimate, implement: np.ndarray | None) -> None:
+        """The back end's state (at most once per output period)."""
+        assert self.log is not None
+        sig = np.asarray(e.sigma_en_m, dtype=float)
         state: dict[str, Any] = {
             "t_ns": t_ns,
             "pos_enu_m": np.asarray(e.pos_enu_m, dtype=float),
@@ -526,11 +567,15 @@ class OnlineService:
             "heading_rad": float(e.heading_rad),
             "dead_reckoning": int(bool(e.dead_reckoning)),
         }
-        if cov_type:
+        if sig.shape == (2,) and np.all(np.isfinite(sig)):
             state["sigma_east_m"], state["sigma_north_m"] = float(sig[0]), float(sig[1])
-        if self.config.point is OutputPoint.IMPLEMENT:
-            state["implement_pos_enu_m"] = point
-        self.log.put(f"/estimate/{name}/state", t_ns, state)
+        if implement is not None:
+            state["implement_pos_enu_m"] = implement
+        self.log.put(f"/estimate/{self._name}/state", t_ns, state)
+
+    @property
+    def _name(self) -> str:
+        return self._pipeline.name if self._pipeline is not None else self.config.backend
 
     # ------------------------------------------------------------------ status thread
 

@@ -238,3 +238,33 @@ def test_a_port_in_use_is_an_input_error():
                            outputs=(parse_output(f"tcp://127.0.0.1:{port}"),), quiet=True)
         with pytest.raises(InputError, match="cannot listen"):
             OnlineService(cfg, sup().follower_factory).start()
+
+
+class _Keyframes:
+    """Double that estimates at 2 Hz only, and not at all after 2.2 s."""
+
+    name = "keyframes"
+
+    def __init__(self, setup, config=None):
+        self.inner = sup().FollowerPipeline(setup)
+
+    def push(self, topic, t_ns, fields):
+        out = self.inner.push(topic, t_ns, fields)
+        t_s = (t_ns - self.inner.setup.t0_ns) * 1e-9
+        return [e for e in out if round(t_s * 100) % 50 == 0 and t_s < 2.2]
+
+
+def test_sparse_estimates_are_bridged_at_the_output_rate_for_at_most_a_second(tmp_path):
+    run = sup().make_run(tmp_path / "r.mcap", duration_s=5.0)
+    sent = []
+    cfg = _config(run, sup().free_port(socket.SOCK_DGRAM))
+    summary = run_online(cfg, _Keyframes, on_output=lambda f, e: sent.append((f, e)))
+    t_s = np.round([(f.t_ns - sup().T0_NS) * 1e-9 for f, _ in sent], 3)
+    # 10 Hz from the first estimate (0.5 s: the IMU sample at 0 s precedes the first fix)
+    # until 1 s after the last one (2.0 s)
+    np.testing.assert_allclose(t_s, np.round(np.arange(0.5, 3.0001, 0.1), 3))
+    assert summary.health.extrapolated == len(sent) - 4  # 0.5, 1, 1.5, 2 are estimates
+    # a bridged output is the last estimate advanced by its velocity (2 m/s East)
+    by_t = dict(zip(t_s, sent, strict=True))
+    e10, e13 = by_t[1.0][1], by_t[1.3][1]
+    np.testing.assert_allclose(e13.pos_enu_m - e10.pos_enu_m, [0.6, 0.0, 0.0], atol=1e-9)
