@@ -63,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=("fg", "ekf"), default="fg",
                    help="estimator: fg (GTSAM fixed-lag smoother) or ekf (default: fg)")
     p.add_argument("--lag", type=_positive, default=None, metavar="S",
-                   help="smoother lag, s (default: the back end's)")
+                   help="fixed-lag smoother window, s (fg only; default: the back end's, 10 s)")
     p.add_argument("--nmea-out", action="append", default=[], metavar="URL",
                    help="tcp://[HOST]:PORT server or udp://HOST:PORT target (repeatable)")
     p.add_argument("--rate", type=_positive, default=10.0, metavar="HZ",
