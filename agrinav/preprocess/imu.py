@@ -25,7 +25,16 @@ def mounting_rpy(vehicle: VehicleConfig, calibration: Calibration | None) -> np.
 
 def case_to_tractor(vec_case: np.ndarray, mounting_rpy_rad: np.ndarray) -> np.ndarray:
     """Vectors (N, 3) in IMU case axes to tractor axes (``v_t = R(mounting) v_case``)."""
-    return np.asarray(vec_case, dtype=float) @ mounting_matrix(mounting_rpy_rad).T
+    return rotate_rows(vec_case, mounting_matrix(mounting_rpy_rad))
+
+
+def rotate_rows(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``m @ v[i]`` for every row of ``v`` (N, 3), written per column: on long runs this is
+    several times faster than ``v @ m.T``, which goes through BLAS threads."""
+    v = np.asarray(v, dtype=float)
+    m = np.asarray(m, dtype=float)
+    return np.stack([v[:, 0] * m[i, 0] + v[:, 1] * m[i, 1] + v[:, 2] * m[i, 2]
+                     for i in range(3)], -1)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -53,7 +62,7 @@ def roll_pitch_from_unit_m(euler_case_rad: np.ndarray, mount_m: np.ndarray
     e = np.asarray(euler_case_rad, dtype=float)
     sr, cr, sp, cp = np.sin(e[:, 0]), np.cos(e[:, 0]), np.sin(e[:, 1]), np.cos(e[:, 1])
     bottom_case = np.stack([-sp, sr * cp, cr * cp], -1)  # R_case[2, :], yaw-free
-    b = bottom_case @ np.asarray(mount_m).T  # R_tractor[2, :]
+    b = rotate_rows(bottom_case, mount_m)  # R_tractor[2, :] = M R_case[2, :] (as rows)
     return np.arctan2(b[:, 1], b[:, 2]), -np.arcsin(np.clip(b[:, 0], -1.0, 1.0))
 
 
