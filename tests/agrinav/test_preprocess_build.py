@@ -297,3 +297,27 @@ def test_calibrated_magnetometer_heading_and_disturbance(drive):
                            ] == 200
     err = np.rad2deg(np.angle(np.exp(1j * (h.heading_rad - drive["yaw"]))))[h.valid][2000:]
     assert np.percentile(np.abs(err), 95) < 1.5  # tilt compensation with the filter's attitude
+
+
+def test_eq4_5_gps_velocity_components_by_hand():
+    from agrinav.preprocess.gps import velocity_components
+
+    psi, v = velocity_components(np.array([2.0, 2.0, 2.0, 0.0]),
+                                 np.array([90.0, 0.0, 225.0, 10.0]))
+    np.testing.assert_allclose(psi, [0.0, np.pi / 2, np.deg2rad(-135.0), np.deg2rad(80.0)],
+                               atol=1e-12)
+    np.testing.assert_allclose(v, [[2.0, 0.0], [0.0, 2.0], [-np.sqrt(2), -np.sqrt(2)],
+                                   [0.0, 0.0]], atol=1e-12)
+
+
+def test_negative_gps_speed_skipped():
+    from agrinav.preprocess.gps import gps_velocity_block
+    from agrinav.preprocess.tally import Tally
+
+    tally = Tally()
+    b = gps_velocity_block(np.array([0, 10**9, 2 * 10**9]),
+                           {"speed_mps": np.array([1.0, -0.5, np.nan]),
+                            "course_deg": np.array([0.0, 0.0, 0.0])}, 0, 2.0, tally)
+    assert len(b) == 1 and b.delay_s == 2.0
+    assert tally.counts[("gps velocity", "skipped: negative speed over ground")] == 1
+    assert tally.counts[("gps velocity", "skipped: non-finite speed or course")] == 1

@@ -163,3 +163,21 @@ def test_written_out_forms_match_the_matrices():
     lvl = np.einsum("nij,nj->ni", level_from_tractor(roll, pitch), f) - [0.0, 0.0, G]
     np.testing.assert_allclose(accel_level(f, roll, pitch, G), lvl, atol=1e-12)
     np.testing.assert_allclose(cross(w, f), np.cross(w, f), atol=1e-12)
+
+
+def test_standstill_and_causal_gyro_bias():
+    from agrinav.preprocess.standstill import gyro_bias_causal, standstill_mask
+
+    s = PreprocessSettings(standstill_speed_mps=0.05, standstill_trim_s=0.5)
+    t = np.arange(0.0, 3.0, 0.25)  # 12 samples
+    v = np.array([0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0.01, 0.2], dtype=float)
+    still = standstill_mask(t, v, s)
+    # still from the start; after moving (t = 0.75, 1.0) only from 0.5 s later (t >= 1.5)
+    np.testing.assert_array_equal(still, [1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 0])
+    gyro = np.tile([0.01, -0.02, 0.03], (12, 1))
+    gyro[3:5] += 0.5  # turning while moving: not part of the bias
+    gyro[6] += 0.004
+    bias = gyro_bias_causal(gyro, still, min_samples=4)
+    np.testing.assert_allclose(bias[:6], 0.0)  # fewer than 4 still samples so far
+    np.testing.assert_allclose(bias[6], [0.011, -0.019, 0.031])  # 4 samples, one off
+    np.testing.assert_allclose(bias[-1], np.array([0.01, -0.02, 0.03]) + 0.004 / 8)
