@@ -49,6 +49,8 @@ class FgConfig:
         course_min_speed_mps: course is used above this GPS speed, m/s.
         wheel_sigma_mps, radar_sigma_mps: forward speed sigmas, m/s.
         speed_huber_k: Huber threshold on speed residuals (sigmas).
+        speed_scale_sigma: relative sigma of wheel slip / radar scale errors (a speed's sigma
+            is hypot(base, speed_scale_sigma * speed)).
         nhc_lateral_sigma_mps, nhc_vertical_sigma_mps: non-holonomic constraint, m/s.
         mag_sigma_rad: calibrated magnetometer heading sigma, rad.
         mag_huber_k: Huber threshold on magnetometer residuals (sigmas).
@@ -105,6 +107,7 @@ class FgConfig:
     wheel_sigma_mps: float = 0.25
     radar_sigma_mps: float = 0.15
     speed_huber_k: float = 1.5
+    speed_scale_sigma: float = 0.1
     nhc_lateral_sigma_mps: float = 0.1
     nhc_vertical_sigma_mps: float = 0.1
     mag_sigma_rad: float = math.radians(7.0)

@@ -53,6 +53,12 @@ from agrinav_fg.config import FgConfig
 _EPS_T = 1e-9
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~10x more on 3-vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
 def _sym(ch: str, i: int) -> int:
     return gtsam.symbol(ch, i)
 
@@ -260,15 +266,16 @@ class FgStreaming:
 
     @staticmethod
     def _finite(m: Measurement) -> bool:
+        # one dot product per vector: NaN and inf propagate (this runs for every record)
         if isinstance(m, ImuRecord):
-            return bool(np.all(np.isfinite(m.accel_tractor_mps2))
-                        and np.all(np.isfinite(m.gyro_tractor_radps))
-                        and math.isfinite(m.roll_rad) and math.isfinite(m.pitch_rad))
+            a, g = m.accel_tractor_mps2, m.gyro_tractor_radps
+            return math.isfinite(float(a @ a) + float(g @ g) + m.roll_rad + m.pitch_rad)
         if isinstance(m, GpsPositionRecord):
-            return bool(np.all(np.isfinite(m.pos_enu_m)))
+            p = m.pos_enu_m
+            return math.isfinite(float(p @ p))
         if isinstance(m, GpsVelocityRecord):
-            return bool(np.all(np.isfinite(m.vel_en_mps)) and math.isfinite(m.course_rad)
-                        and math.isfinite(m.speed_mps) and math.isfinite(m.delay_s))
+            v = m.vel_en_mps
+            return math.isfinite(float(v @ v) + m.course_rad + m.speed_mps + m.delay_s)
         if isinstance(m, SpeedRecord):
             return math.isfinite(m.speed_mps)
         if isinstance(m, HeadingRecord):
@@ -522,7 +529,7 @@ class FgStreaming:
         meas += [0.0, 0.0]
         sig += [cfg.nhc_lateral_sigma_mps, cfg.nhc_vertical_sigma_mps]
         f.add(fac.body_velocity_factor(
-            xs, vs, np.cross(st.omega_radps, -self._r_imu), rows, np.array(meas),
+            xs, vs, _cross(st.omega_radps, -self._r_imu), rows, np.array(meas),
             np.array(sig), cfg.speed_huber_k if len(rows) > 2 else None))
         if self._mag is not None and abs(self._mag[0] - st.t_s) <= 0.5 * cfg.keyframe_period_s:
             f.add(fac.heading_factor(xs, self._mag[1], cfg.mag_sigma_rad, cfg.mag_huber_k))
@@ -611,12 +618,16 @@ class FgStreaming:
             v = float(vs.mean())
             span = float(ts[-1] - ts[0])
             if len(ts) >= 4 and span > 0.2 * self.cfg.keyframe_period_s:
-                slope = float(np.polyfit(ts - ts.mean(), vs, 1)[0])
+                tc = ts - ts.mean()
+                slope = float(tc @ (vs - v)) / float(tc @ tc)  # least-squares line
                 v += slope * (t - float(ts.mean()))
             rows.append(0)
             meas.append(v)
-            sig.append(self.cfg.wheel_sigma_mps if src is SpeedSource.WHEEL
-                       else self.cfg.radar_sigma_mps)
+            base = self.cfg.wheel_sigma_mps if src is SpeedSource.WHEEL \
+                else self.cfg.radar_sigma_mps
+            # slip and radar scale errors are proportional to speed and slow: weight them
+            # so that GPS keeps the along-track position at road speeds
+            sig.append(math.hypot(base, self.cfg.speed_scale_sigma * v))
         self._speed_acc = {}
         return rows, meas, sig
 
@@ -647,7 +658,7 @@ class FgStreaming:
         m = d.rec
         xk = _sym("x", near.index)
         va, vb = _sym("v", a.index), _sym("v", b.index)
-        into.add(fac.gps_velocity_factor(xk, va, vb, w, np.cross(omega, self._l_ant),
+        into.add(fac.gps_velocity_factor(xk, va, vb, w, _cross(omega, self._l_ant),
                                          m.vel_en_mps, self.cfg.gps_vel_sigma_mps,
                                          self.cfg.gps_huber_k))
         if m.speed_mps >= self.cfg.course_min_speed_mps:
@@ -720,7 +731,7 @@ class FgStreaming:
     def _estimate(self, st: KeyframeState) -> Estimate:
         r = st.pose.rotation().matrix()
         origin = st.pose.translation() - r @ self._r_imu
-        vel = st.vel_enu_mps + r @ np.cross(st.omega_radps, -self._r_imu)
+        vel = st.vel_enu_mps + r @ _cross(st.omega_radps, -self._r_imu)
         dr = st.t_s - self._last_gps_used_t > self.cfg.dead_reckoning_after_s
         return Estimate(st.t_s, np.asarray(origin, dtype=float), np.asarray(vel, dtype=float),
                         fac.heading_of(r), st.sigma_en_m, bool(dr))
