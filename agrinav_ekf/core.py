@@ -118,7 +118,8 @@ class Startup:
         """GPS course (ENU, rad) describing ``t - delay``; ``turned_since_rad`` is the yaw
         turned since then (IMU)."""
         self.gps_speed_mps = speed_mps
-        if self.fix is None or speed_mps < self.cfg.min_course_speed_mps:
+        if (self.fix is None or not self.cfg.use_gps_course
+                or speed_mps < self.cfg.min_course_speed_mps):
             return None
         psi = course_rad + turned_since_rad
         if self.speed_mps is not None and self.speed_mps < 0:
@@ -126,7 +127,7 @@ class Startup:
         return self._make(t_s, psi, self.cfg.init_heading_sigma_course_deg, "course")
 
     def add_heading(self, t_s: float, heading_rad: float) -> InitialState | None:
-        if self.fix is None:
+        if self.fix is None or not self.cfg.use_magnetometer:
             return None
         return self._make(t_s, heading_rad, self.cfg.init_heading_sigma_mag_deg,
                           "magnetometer")

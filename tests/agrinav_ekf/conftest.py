@@ -152,3 +152,55 @@ def run10min():
 
 
 __all__ = ["SynthTruth", "replace", "synth_run", "truth_at"]
+
+
+# ------------------------------------------------------------------ simulator runs
+
+
+@dataclass(frozen=True)
+class SimCase:
+    stream: MeasurementStream
+    truth_t_s: np.ndarray  # stream time, s
+    truth_pos_enu_m: np.ndarray
+    truth_heading_rad: np.ndarray
+    gps_bias_en_m: np.ndarray
+
+    def truth_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.column_stack([np.interp(t_s, self.truth_t_s, self.truth_pos_enu_m[:, i])
+                               for i in range(3)])
+        psi = np.interp(t_s, self.truth_t_s, np.unwrap(self.truth_heading_rad))
+        return pos, psi
+
+
+_SIM_CACHE: dict[tuple, SimCase] = {}
+
+
+def sim_case(scenario: str = "parallel-ii", duration_s: float = 600.0, seed: int = 1,
+             outages: tuple[tuple[float, float], ...] = ()) -> SimCase:
+    """A simulated run (agrinav.sim) through the real front end (no magnetometer
+    calibration, so no magnetometer heading), cached per arguments."""
+    key = (scenario, duration_s, seed, outages)
+    if key not in _SIM_CACHE:
+        from agrinav.preprocess import build_stream
+        from agrinav.runformat import ReadReport, Run
+        from agrinav.sim import simulate
+
+        sim = simulate(scenario, duration_s, seed=seed, outages=list(outages))
+        run = Run("sim", sim.vehicle, sim.topics, sim.metadata, ReadReport())
+        stream = build_stream(run, crs=sim.crs)
+        tr = sim.topics["/sim/truth"]
+        bias = np.asarray(sim.truth.gps_bias_enu_m[:2], dtype=float)
+        _SIM_CACHE[key] = SimCase(stream, (tr.t_ns - stream.t0_ns) * 1e-9,
+                                  np.asarray(tr["pos_enu_m"]), np.asarray(tr["euler_rad"])[:, 2],
+                                  bias)
+    return _SIM_CACHE[key]
+
+
+@pytest.fixture(scope="session")
+def sim():
+    return sim_case
+
+
+@pytest.fixture(scope="session")
+def synth_truth_at():
+    return truth_at
