@@ -50,6 +50,15 @@ ACCEPT_MARGIN_PP = 10.0
 SMOOTHER = "fg"
 
 
+def drive_seed(drive: str, k: int) -> int:
+    """The simulator seed of a drive's ``k``-th run. The simulator's GPS error depends on
+    the seed alone, so each drive gets its own block of seeds (independent errors across
+    drives); the outage case reuses the around-field seeds, so that the outage is the only
+    difference from that drive."""
+    base = OUTAGE_SCENARIO if drive == OUTAGE_DRIVE else drive
+    return 1000 * DRIVES.index(base) + k
+
+
 def parse_drives(names: list[str]) -> tuple[str, ...]:
     """Drive names from the CLI (``all`` = every drive); InputError names the choices."""
     out: list[str] = []
@@ -287,11 +296,11 @@ def run_suite(drives: tuple[str, ...], out_dir: str | Path,
               lag_s: float | None = None, quiet: bool = False, figures: bool = True,
               simulate: Callable[[str, Path, float, int], Path] = simulate_drive
               ) -> SuiteResult:
-    """Simulate, compare and report every drive for ``seeds`` seeds (0 .. seeds-1).
+    """Simulate, compare and report every drive for ``seeds`` seeds (:func:`drive_seed`).
 
-    Outputs: ``DIR/<drive>/`` holds seed 0's single-run outputs (metrics.json, reports,
-    CSVs, estimates.mcap) and the simulated runs ``run-seed<k>.mcap``; other seeds' outputs
-    are in ``DIR/<drive>/seed-<k>/``; ``DIR/report.html``, ``report.md`` and ``suite.json``
+    Outputs: ``DIR/<drive>/`` holds the first seed's single-run outputs (metrics.json,
+    reports, CSVs, estimates.mcap) and the simulated runs ``run-seed<s>.mcap``; other seeds'
+    outputs are in ``DIR/<drive>/seed-<s>/``; ``DIR/report.html``, ``report.md`` and ``suite.json``
     hold the side-by-side table.
 
     Args:
@@ -318,7 +327,8 @@ def run_suite(drives: tuple[str, ...], out_dir: str | Path,
         for drive in drives:
             ddir = ensure_dir(root / drive)
             comps: list[Comparison] = []
-            for seed in range(seeds):
+            for k_seed in range(seeds):
+                seed = drive_seed(drive, k_seed)
                 run_path = ddir / f"run-seed{seed}.mcap"
                 try:
                     simulate(drive, run_path, duration_s, seed)
@@ -329,8 +339,8 @@ def run_suite(drives: tuple[str, ...], out_dir: str | Path,
                     k += 1
                     bar.update(k)
                     continue
-                target = ddir if seed == 0 else ddir / f"seed-{seed}"
-                write_report(cmp, target, figures=figures and seed == 0)
+                target = ddir if k_seed == 0 else ddir / f"seed-{seed}"
+                write_report(cmp, target, figures=figures and k_seed == 0)
                 comps.append(cmp)
                 per_seed.setdefault(drive, []).append({"seed": seed, **metrics_dict(cmp)})
                 k += 1
@@ -461,8 +471,10 @@ def write_suite_report(res: SuiteResult, per_seed: dict[str, list[dict]]) -> Non
     head, rows = suite_table(res)
     shead, srows = _sigma_table(res)
     intro = (f"{len(res.drives)} simulated drives, {res.seeds} seed(s) each, "
-             f"{res.duration_s:g} s per drive, the paper's receiver model. Figures are the "
-             f"improvement against raw GPS, 100·(1 − (r_est / r_gps)²), absolute and relative "
+             f"{res.duration_s:g} s per drive, the paper's receiver model (drive i uses "
+             f"simulator seeds 1000 i + k, the outage case the around-field seeds). "
+             f"Figures are the improvement against raw GPS, 100·(1 − (r_est / r_gps)²), "
+             f"absolute and relative "
              f"(relative-path sigma {res.sigma_s:g} s), as mean ± standard deviation over "
              f"seeds. Acceptance: the EKF's relative improvement within "
              f"{ACCEPT_MARGIN_PP:g} pp of the paper's or better on every drive, and the "

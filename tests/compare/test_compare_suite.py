@@ -69,8 +69,8 @@ def test_suite_writes_the_side_by_side_report(sim_run, tmp_path, monkeypatch):
 
     res = su.run_suite(("parallel-ii", su.OUTAGE_DRIVE), tmp_path, backends=("gps", "ekf", "fg"),
                        seeds=2, duration_s=120.0, quiet=True, figures=False, simulate=fake_sim)
-    assert calls == [("parallel-ii", 120.0, 0), ("parallel-ii", 120.0, 1),
-                     (su.OUTAGE_DRIVE, 120.0, 0), (su.OUTAGE_DRIVE, 120.0, 1)]
+    assert calls == [("parallel-ii", 120.0, 1000), ("parallel-ii", 120.0, 1001),
+                     (su.OUTAGE_DRIVE, 120.0, 2000), (su.OUTAGE_DRIVE, 120.0, 2001)]
     doc = json.loads((tmp_path / "suite.json").read_text())
     p2 = doc["drives"]["parallel-ii"]
     assert p2["paper_rel_pct"] == 53.5
@@ -80,7 +80,7 @@ def test_suite_writes_the_side_by_side_report(sim_run, tmp_path, monkeypatch):
     assert p2["acceptance_met"] is False and doc["acceptance_met"] is False
     assert any("falls short" in v for v in p2["verdicts"])
     assert (tmp_path / "parallel-ii" / "metrics.json").is_file()
-    assert (tmp_path / "parallel-ii" / "seed-1" / "metrics.json").is_file()
+    assert (tmp_path / "parallel-ii" / "seed-1001" / "metrics.json").is_file()
     assert (tmp_path / su.OUTAGE_DRIVE / "report.html").is_file()
     page = (tmp_path / "report.html").read_text()
     assert "paper rel (%)" in page and "53.5" in page and "Acceptance is NOT met" in page
