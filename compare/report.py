@@ -21,7 +21,6 @@ import numpy as np
 
 from agrinav.atomic import write_bytes_atomic
 from agrinav.errors import InputError
-from agrinav.frames import enu_to_geodetic
 from agrinav.runformat import RunWriter
 from agrinav.trajectory import Trajectory
 from compare.runner import Comparison
@@ -262,82 +261,50 @@ def render_html(cmp: Comparison, figures: list[tuple[str, bytes]]) -> str:
 # --------------------------------------------------------------- trajectory files
 
 
-def _fix_message_bytes(traj: Trajectory) -> list[tuple[int, bytes]]:
-    """Foxglove LocationFix messages (JSON bytes) of a trajectory's tractor origin."""
-    t_ns = traj.t0_ns + np.rint(traj.t_s * 1e9).astype(np.int64)
-    geo = enu_to_geodetic(traj.pos_enu_m, traj.crs)
-    sig = np.asarray(traj.sigma_en_m, dtype=float)
-    known = np.all(np.isfinite(sig), axis=1)
-    var = np.where(known[:, None], sig * sig, 0.0)
-    out = []
-    # One message each: JSON encoding is per message by nature; %-templates keep it quick.
-    for tn, (lat, lon, alt), (ve, vn), k in zip(t_ns.tolist(), geo.tolist(), var.tolist(),
-                                                  known.tolist(), strict=True):
-        msg = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"%s","latitude":%.9f,'
-               '"longitude":%.9f,"altitude":%.4f,"position_covariance":[%.6f,0,0,0,%.6f,0,'
-               '0,0,0],"position_covariance_type":%d}'
-               % (tn // 1_000_000_000, tn % 1_000_000_000, traj.name, lat, lon, alt, ve, vn,
-                  2 if k else 0))
-        out.append((tn, msg.encode()))
-    return out
+def _estimate_messages(traj: Trajectory) -> list[tuple[int, str, bytes]]:
+    """(t_ns, topic, JSON) of one trajectory's ``/estimate/<name>/fix`` and ``/state``
+    messages, encoded by :mod:`agrinav.trajectory_io` (the one estimate encoder)."""
+    from agrinav import trajectory_io as tio
 
-
-def _state_message_bytes(traj: Trajectory) -> list[tuple[int, bytes]]:
-    """``agrinav.EstimateState`` messages (JSON bytes) of a trajectory."""
-    t_ns = traj.t0_ns + np.rint(traj.t_s * 1e9).astype(np.int64)
-    sig = np.nan_to_num(np.asarray(traj.sigma_en_m, dtype=float), nan=-1.0)
-    dr = (traj.dead_reckoning if traj.dead_reckoning is not None
-          else np.zeros(len(traj), dtype=bool))
-    imp = traj.implement_pos_enu_m
+    t_ns = tio._t_ns(traj)
+    fixes = tio._fix_payloads(traj, t_ns, tio._geo(np.asarray(traj.pos_enu_m), traj.crs))
+    states = tio._state_payloads(traj, t_ns)
+    fix_topic, state_topic = f"/estimate/{traj.name}/fix", f"/estimate/{traj.name}/state"
     out = []
-    for i, tn in enumerate(t_ns.tolist()):
-        p, v = traj.pos_enu_m[i], traj.vel_enu_mps[i]
-        msg = ('{"t_ns":%d,"pos_enu_m":[%.4f,%.4f,%.4f],"vel_enu_mps":[%.4f,%.4f,%.4f],'
-               '"heading_rad":%.7f,"dead_reckoning":%d'
-               % (tn, p[0], p[1], p[2], v[0], v[1], v[2], traj.heading_rad[i], int(dr[i])))
-        if sig[i, 0] >= 0 and sig[i, 1] >= 0:
-            msg += ',"sigma_east_m":%.4f,"sigma_north_m":%.4f' % (sig[i, 0], sig[i, 1])
-        if imp is not None and np.all(np.isfinite(imp[i])):
-            msg += ',"implement_pos_enu_m":[%.4f,%.4f,%.4f]' % tuple(imp[i])
-        out.append((tn, (msg + "}").encode()))
+    for tn, fb, sb in zip(t_ns.tolist(), fixes, states, strict=True):
+        out += [(tn, fix_topic, fb), (tn, state_topic, sb)]
     return out
 
 
 def write_estimates_mcap(cmp: Comparison, path: Path) -> Path | None:
     """All successful estimates in one MCAP (``/estimate/<name>/fix`` and ``/state``), in
     time order; None when no back end produced anything."""
-    streams = []
-    for r in cmp.results:
-        if r.ok and r.trajectory is not None and np.all(np.isfinite(r.trajectory.pos_enu_m)):
-            streams.append([(tn, f"/estimate/{r.name}/fix", b)
-                            for tn, b in _fix_message_bytes(r.trajectory)])
-            streams.append([(tn, f"/estimate/{r.name}/state", b)
-                            for tn, b in _state_message_bytes(r.trajectory)])
+    streams = [_estimate_messages(r.trajectory) for r in cmp.results
+               if r.ok and r.trajectory is not None
+               and np.all(np.isfinite(r.trajectory.pos_enu_m))]
     if not streams:
         return None
     meta = {"agrinav.compare": {"run": cmp.run, "crs": cmp.stream.crs,
                                 "relative_sigma_s": f"{cmp.sigma_s:g}"}}
     with RunWriter(path, cmp.stream.vehicle, meta) as w:
+        # Merged in time order across estimators (each list is already in order).
         for tn, topic, data in heapq.merge(*streams, key=lambda x: x[0]):
             w.write(topic, tn, data)
     return path
 
 
-def write_trajectory_csvs(cmp: Comparison, out_dir: Path) -> tuple[list[Path], list[str]]:
+def write_trajectory_csvs(cmp: Comparison, out_dir: Path) -> list[Path]:
     """``<name>.csv`` per successful back end with DESIGN.md's trajectory CSV, written by
-    ``agrinav.trajectory_io`` (the one CSV writer); a note when it is unavailable."""
-    try:
-        from agrinav.trajectory_io import write_trajectory_csv
-    except ImportError:
-        return [], ["trajectory CSVs not written: agrinav.trajectory_io (the trajectory CSV "
-                    "writer) is not available in this installation"]
+    ``agrinav.trajectory_io`` (the one CSV writer)."""
+    from agrinav.trajectory_io import write_trajectory_csv
+
     paths = []
     for r in cmp.results:
         if r.ok and r.trajectory is not None:
             p = out_dir / f"{r.name}.csv"
             write_trajectory_csv(p, r.trajectory)
             paths.append(p)
-    return paths, []
+    return paths
 
 
 def write_report(cmp: Comparison, out_dir: str | Path, figures: bool = True) -> ReportFiles:
@@ -351,12 +318,8 @@ def write_report(cmp: Comparison, out_dir: str | Path, figures: bool = True) -> 
     from compare.plots import all_figures
 
     d = ensure_dir(out_dir)
-    csvs, notes = write_trajectory_csvs(cmp, d)
+    csvs = write_trajectory_csvs(cmp, d)
     mcap = write_estimates_mcap(cmp, d / "estimates.mcap")
-    if notes:
-        from dataclasses import replace
-
-        cmp = replace(cmp, notes=cmp.notes + tuple(notes))
     figs = all_figures(cmp) if figures else []
     fig_files = []
     fig_dir = d / "figures"

@@ -66,6 +66,14 @@ def test_estimates_mcap_holds_every_estimate(fake_backends, tmp_path):
 
     back = geodetic_to_enu(fix["latitude"], fix["longitude"], fix["altitude"], d.stream.crs)
     np.testing.assert_allclose(back[:, :2], d.truth.pos_enu_m[:, :2], atol=1e-3)
+    # one DESIGN.md trajectory CSV per estimator
+    from agrinav.trajectory_io import read_trajectory_csv
+
+    assert sorted(p.name for p in files.trajectories_csv) == ["ekf.csv", "gps.csv"]
+    csv = read_trajectory_csv(tmp_path / "ekf.csv", crs=d.stream.crs)
+    np.testing.assert_allclose(csv.pos_enu_m[:, :2], d.truth.pos_enu_m[:, :2], atol=1e-3)
+    header = (tmp_path / "ekf.csv").read_text().splitlines()[0]
+    assert header.startswith("t_s,lat_deg,lon_deg,alt_m,east_m,north_m,up_m")
 
 
 def test_report_without_reference_is_still_written(fake_backends, tmp_path):
