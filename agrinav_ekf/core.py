@@ -343,8 +343,11 @@ class EkfCore:
             self.x, self.p = joseph_known_gain(self.x, self.p, np.array(resid), h, pht,
                                                np.array(inv3(sv)), var)
             self._after_update()
-        for ok, kind in ((ok_w, "wheel"), (ok_r, "radar")):
-            self.counts.bump("accepted" if ok else "rejected", kind)
+        acc, rej = self.counts.accepted, self.counts.rejected
+        t = acc if ok_w else rej
+        t["wheel"] = t.get("wheel", 0) + 1
+        t = acc if ok_r else rej
+        t["radar"] = t.get("radar", 0) + 1
 
     def magnetometer(self, heading_rad: float) -> None:
         """Calibrated magnetometer heading, rad (ENU)."""

@@ -311,7 +311,8 @@ class SegmentModel:
         """(x_end, F, Q0) of one segment: :func:`predict_mean` and :func:`transition`; the
         full :func:`process_noise` is ``Q0 + F (q_psi T / 2 e_psi e_psi^T) F^T``, so the
         caller adds ``q_psi T / 2`` to ``P[psi, psi]`` before ``F P F^T + Q0``.
-        ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest)."""
+        ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest). The returned F is a cached
+        array that the next call for the same segment length overwrites: use it at once."""
         f0, q0, phi_d = self.templates(t_s)
         xl = x[:NAV].tolist()  # scalar math on Python floats: cheaper than numpy at 7 values
         c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
@@ -327,7 +328,7 @@ class SegmentModel:
                      xl[PSI] + dpsi_rad)
         if phi_d is not None:
             out[NAV:] = phi_d @ x[NAV:]
-        f = f0.copy()
+        f = f0  # cached: only its heading column varies, and it is rewritten on every call
         f[0, PSI], f[1, PSI] = -s * dp0 - c * dp1, c * dp0 - s * dp1
         f[3, PSI], f[4, PSI] = -s * dv0 - c * dv1, c * dv0 - s * dv1
         return out, f, q0

@@ -1,0 +1,196 @@
+"""Benchmark: the batch EKF over one simulated hour, and the same model through filterpy.
+
+Run by hand: ``.venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s S]``.
+
+1. ``parallel-ii`` simulated for an hour (100 Hz IMU, 1 Hz GPS, 10 Hz wheel and radar),
+   preprocessed by the front end; ``EkfBackend().run`` timed (best of ``--repeat``).
+2. The peer: the same 13-state model run through filterpy's ``ExtendedKalmanFilter`` the
+   way that library is used, one predict per IMU sample (F and Q of that 10 ms step from
+   ``agrinav_ekf.model``, P = F P F^T + Q inside filterpy) and ``update`` for every wheel,
+   radar, GPS position and GPS velocity measurement (filterpy's Joseph-form update; no
+   gating, no course rows). It runs over the first ``--peer-s`` seconds and its real-time
+   factor is over that span.
+3. A plain numpy predict loop (P = F P F^T + Q at 100 Hz, F fixed), DESIGN.md's other peer.
+
+Prints the figures and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from agrinav.preprocess import build_stream  # noqa: E402
+from agrinav.runformat import ReadReport, Run  # noqa: E402
+from agrinav.sim import simulate  # noqa: E402
+from agrinav_ekf import EkfBackend, EkfConfig  # noqa: E402
+from agrinav_ekf.filter import forward_pass, layout_for  # noqa: E402
+from agrinav_ekf.model import (  # noqa: E402
+    SegmentModel,
+    cumulative_inputs,
+    h_forward_speed,
+    h_gps_position,
+    h_gps_velocity,
+    process_noise,
+    segment_increments,
+)
+
+
+def filterpy_peer(stream, span_s: float) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """Wall time (s), the span run (s), and output times/positions of the filterpy run."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    cfg = EkfConfig()
+    fp, core = forward_pass(stream, cfg)  # only for the start state (same start-up)
+    lay = layout_for(stream.receiver, cfg)
+    seg = SegmentModel(lay, core.q_pos, core.q_vel, core.q_psi, False)
+    imu = stream.imu
+    t0 = fp.init.t_s
+    t1 = t0 + span_s
+    sel = (imu.t_s >= t0) & (imu.t_s < t1)
+    t_imu = imu.t_s[sel]
+    dt = np.diff(np.concatenate([t_imu, [t_imu[-1] + 0.01]]))
+    w, a, pa = cumulative_inputs(dt, imu.accel_level_mps2[sel], imu.yaw_rate_radps[sel])
+    grid = np.concatenate([t_imu, [t_imu[-1] + dt[-1]]])
+    idx = np.arange(t_imu.size)
+    inc = segment_increments(w, a, pa, grid, idx, idx + 1)
+    dv_l, dp_l = inc.dv_mps.tolist(), inc.dp_m.tolist()
+    # measurements by IMU step
+    ev = []
+    for name, blk in (("wheel", stream.wheel), ("radar", stream.radar)):
+        if blk is not None:
+            for i in np.flatnonzero((blk.t_s >= t0) & (blk.t_s < t1) & blk.valid):
+                ev.append((blk.t_s[i], name, i))
+    for i in np.flatnonzero((stream.gps_pos.t_s >= t0) & (stream.gps_pos.t_s < t1)):
+        ev.append((stream.gps_pos.t_s[i], "pos", i))
+    for i in np.flatnonzero((stream.gps_vel.t_s >= t0) & (stream.gps_vel.t_s < t1)):
+        ev.append((stream.gps_vel.t_s[i], "vel", i))
+    ev.sort()
+    ev_step = np.searchsorted(t_imu, [e[0] for e in ev], side="right") - 1
+    lever = np.asarray(stream.vehicle.gps_antenna_m, dtype=float)
+    r_w = np.eye(3) * cfg.r_wheel_mps**2
+    r_r = np.eye(3) * cfg.r_radar_mps**2
+    r_v = np.eye(2) * cfg.r_gps_vel_mps**2
+
+    kf = ExtendedKalmanFilter(dim_x=lay.n, dim_z=3)
+    kf.x = fp.init.x.copy()
+    kf.P = fp.init.p.copy()
+    state = {"x": None}
+
+    def predict_x(u=0):  # filterpy hook: the model's mean propagation
+        kf.x = state["x"]
+
+    kf.predict_x = predict_x
+    out_t, out_p = [], []
+    start = time.perf_counter()
+    e = 0
+    for k in range(t_imu.size):  # filterpy's usage: one predict per IMU sample
+        while e < len(ev) and ev_step[e] == k - 1:
+            _, kind, i = ev[e]
+            if kind in ("wheel", "radar"):
+                blk = stream.wheel if kind == "wheel" else stream.radar
+                z = np.array([blk.speed_mps[i], 0.0, 0.0])
+                kf.update(z, lambda x: h_forward_speed(x, 0.0, 0.0, lay)[1],
+                          lambda x: h_forward_speed(x, 0.0, 0.0, lay)[0],
+                          R=r_w if kind == "wheel" else r_r)
+            elif kind == "pos":
+                g = stream.gps_pos
+                sh = g.hdop[i] * cfg.r_pos_per_hdop_m
+                sv = g.vdop[i] * cfg.r_alt_per_vdop_m
+                kf.update(g.pos_enu_m[i], lambda x: h_gps_position(x, lever, 0, 0, lay)[1],
+                          lambda x: h_gps_position(x, lever, 0, 0, lay)[0],
+                          R=np.diag([sh * sh, sh * sh, sv * sv]))
+            else:
+                v = stream.gps_vel
+                kf.update(v.vel_en_mps[i], lambda x: h_gps_velocity(x, np.zeros(2), lay)[1],
+                          lambda x: h_gps_velocity(x, np.zeros(2), lay)[0], R=r_v)
+            e += 1
+        x1, f, _ = seg.step(kf.x, float(dt[k]), float(inc.dpsi_rad[k]), dv_l[k], dp_l[k])
+        _, _, qd_dx, qd_dy = seg.disc(float(dt[k]))
+        kf.F = f
+        kf.Q = process_noise(f, float(dt[k]), core.q_pos, core.q_vel, core.q_psi, qd_dx,
+                             qd_dy, lay)
+        state["x"] = x1
+        kf.predict()
+        if k % 10 == 0:
+            out_t.append(t_imu[k] + dt[k])
+            out_p.append(kf.x[:3].copy())
+    wall = time.perf_counter() - start
+    return wall, float(t_imu[-1] - t_imu[0]), np.array(out_t), np.array(out_p)
+
+
+def numpy_predict_loop(n: int) -> float:
+    """Seconds for ``n`` predicts P = F P F^T + Q of 13 states (F fixed: a 10 ms step of
+    the model, p += v dt, colored block I + A dt)."""
+    f = np.eye(13)
+    f[0, 3] = f[1, 4] = f[2, 5] = 0.01
+    f[6, 6] = 1.0
+    q = np.eye(13) * 1e-6
+    p = np.eye(13)
+    start = time.perf_counter()
+    for _ in range(n):
+        p = f @ p @ f.T + q
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=3600.0, help="simulated s (3600)")
+    ap.add_argument("--peer-s", type=float, default=600.0,
+                    help="span of the filterpy peer run, s (600)")
+    ap.add_argument("--repeat", type=int, default=2, help="EKF timing repeats (best of)")
+    args = ap.parse_args()
+
+    t = time.perf_counter()
+    sim = simulate("parallel-ii", args.duration, seed=1)
+    run = Run("bench", sim.vehicle, sim.topics, sim.metadata, ReadReport())
+    stream = build_stream(run, crs=sim.crs)
+    print(f"simulated + preprocessed {args.duration:.0f} s of parallel-ii in "
+          f"{time.perf_counter() - t:.1f} s: {len(stream.imu)} IMU samples, "
+          f"{len(stream.gps_pos)} fixes, {len(stream.wheel)} wheel, {len(stream.radar)} radar")
+
+    walls = []
+    traj = None
+    for _ in range(max(args.repeat, 1)):
+        t = time.perf_counter()
+        traj = EkfBackend().run(stream)
+        walls.append(time.perf_counter() - t)
+    ours = min(walls)
+    span = float(traj.t_s[-1] - traj.t_s[0])
+    print(f"agrinav_ekf batch: {ours:.2f} s for {span:.0f} s -> {span / ours:,.0f}x real "
+          f"time ({len(traj)} estimates at 10 Hz; runs: "
+          f"{', '.join(f'{w:.2f}' for w in walls)} s)")
+    t = time.perf_counter()
+    EkfBackend(smooth=True).run(stream)
+    ws = time.perf_counter() - t
+    print(f"agrinav_ekf batch + RTS: {ws:.2f} s -> {span / ws:,.0f}x real time")
+
+    peer_wall, peer_span, pt, pp = filterpy_peer(stream, args.peer_s)
+    peer_rtf = peer_span / peer_wall
+    n_pred = int(round(peer_span * 100))
+    print(f"filterpy ExtendedKalmanFilter, same model: {peer_wall:.2f} s for {peer_span:.0f} s "
+          f"-> {peer_rtf:,.0f}x real time ({peer_wall / n_pred * 1e6:.1f} us per IMU sample "
+          "incl. updates)")
+    j = np.searchsorted(traj.t_s, pt)
+    ok = j < len(traj)
+    d = np.hypot(*(traj.pos_enu_m[j[ok], :2] - pp[ok, :2]).T)
+    print(f"  agreement with agrinav_ekf over that span: median {np.median(d):.2f} m, "
+          f"95% {np.quantile(d, 0.95):.2f} m (filterpy run has no gating and no course rows)")
+    n = 20000
+    wl = numpy_predict_loop(n)
+    np_rtf = 1.0 / (wl / n * 100)
+    print(f"plain numpy 13-state predict loop: {wl / n * 1e6:.1f} us per predict -> "
+          f"{np_rtf:,.0f}x real time at 100 Hz (predict only)")
+    print(f"ratio agrinav_ekf / filterpy: {(span / ours) / peer_rtf:.1f}x; "
+          f"agrinav_ekf / numpy predict loop: {(span / ours) / np_rtf:.1f}x; target >= 1000x "
+          f"real time: {'met' if span / ours >= 1000 else 'NOT met'} on this machine now")
+
+
+if __name__ == "__main__":
+    main()
