@@ -40,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="score back ends side by side (absolute/relative CEP95, Table III style)",
         description="Run the chosen back ends on one run through the same front end and "
         "score them against the RTK reference at the GPS antenna: absolute and relative "
-        "CEP95, improvement against raw GPS (reduction of the 95%% circle's area), RMSE, "
+        "CEP95, improvement against raw GPS (reduction of the 95% circle's area), RMSE, "
         "max, pass-to-pass; writes DIR/metrics.json, report.md, a self-contained "
         "report.html, <name>.csv per estimator and estimates.mcap. With --scenarios, "
         "simulate the paper's drives and compare against the paper's Table III.",
@@ -62,7 +62,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="global frame, any projected CRS (default: UTM zone of the first fix)")
     p.add_argument("--scenarios", nargs="+", metavar="NAME", default=None,
                    help="instead of RUN: simulate these drives ('all' = parallel-i "
-                   "parallel-ii around-field random road and a 60 s outage case)")
+                   "parallel-ii around-field random road outage-60s, the last being "
+                   "around-field with a 60 s GPS outage)")
     p.add_argument("--seeds", type=int, default=3, metavar="N",
                    help="with --scenarios: seeds per drive (default 3)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
