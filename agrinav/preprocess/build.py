@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -110,23 +111,74 @@ def clean_columns(cols: Columns | None, required: Sequence[str], tally: Tally
     return cols.select(idx) if idx.size else None
 
 
+@dataclass(frozen=True)
+class HeldSpeed:
+    """The tractor's forward speed at the IMU times, for the IMU path.
+
+    Attributes:
+        speed_mps: (N,) signed forward speed held at the sample times (causal: the latest
+            sample strictly before), m/s.
+        known: (N,) True once the source's first sample has arrived (before it the speed is
+            taken as 0 and the tractor as moving).
+        moving: (N,) the source says the tractor moves (or cannot say it stands still).
+        lag_s: how late the standstill verdict on a sample is known, s (0, or for GPS its
+            delay plus a margin).
+        source: "radar", "wheel" or "gps".
+    """
+
+    speed_mps: np.ndarray
+    known: np.ndarray
+    moving: np.ndarray
+    lag_s: float
+    source: str
+
+
+def standstill_threshold_mps(source: str, s: PreprocessSettings,
+                             receiver: ReceiverModel) -> float:
+    """Standstill speed threshold (m/s) for a speed source: the settings' for the tractor's
+    sensors; for GPS speed over ground at least three times the receiver's speed noise (it
+    never reads exactly zero)."""
+    if source == "gps":
+        return max(s.standstill_speed_mps, 3.0 * receiver.speed_sigma_mps)
+    return s.standstill_speed_mps
+
+
+def gps_slow(t_s: np.ndarray, t_eff_s: np.ndarray, speed_mps: np.ndarray,
+             threshold_mps: float) -> np.ndarray:
+    """True where the GPS reports on both sides of each time (s) on the delay-corrected
+    axis ``t_eff_s`` (s) are below ``threshold_mps`` (m/s)."""
+    p = np.searchsorted(t_eff_s, t_s, side="right") - 1
+    q = np.searchsorted(t_eff_s, t_s, side="left")
+    m = t_eff_s.shape[0]
+    slow = np.abs(speed_mps) < threshold_mps
+    ok = (p >= 0) & (q < m)
+    return ok & slow[np.clip(p, 0, m - 1)] & slow[np.clip(q, 0, m - 1)]
+
+
 def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBlock | None,
-                     gps_vel: GpsVelocityBlock | None
-                     ) -> tuple[np.ndarray | None, np.ndarray]:
-    """The tractor's signed forward speed (m/s) held at times ``t_s`` (s; causal, the first
-    value before the first sample): the wheel speed, else the valid radar samples, else the
-    GPS speed (unsigned); None with none. Also whether each time is at or after the source's
-    first sample."""
-    src: tuple[np.ndarray, np.ndarray] | None = None
-    if wheel is not None and len(wheel):
-        src = (wheel.t_s, wheel.speed_mps)
-    elif radar is not None and np.any(radar.valid):
-        src = (radar.t_s[radar.valid], radar.speed_mps[radar.valid])
+                     gps_vel: GpsVelocityBlock | None, s: PreprocessSettings,
+                     receiver: ReceiverModel) -> HeldSpeed | None:
+    """The tractor's forward speed at times ``t_s`` (s): the valid radar samples (ground
+    speed, no wheel slip; signed from the wheel), else the wheel speed, else the GPS speed
+    (unsigned, delayed); None with none. See :class:`HeldSpeed`."""
+    if radar is not None and np.any(radar.valid):
+        src, name = (radar.t_s[radar.valid], radar.speed_mps[radar.valid]), "radar"
+    elif wheel is not None and len(wheel):
+        src, name = (wheel.t_s, wheel.speed_mps), "wheel"
     elif gps_vel is not None and len(gps_vel):
-        src = (gps_vel.t_s, gps_vel.speed_mps)
-    if src is None:
-        return None, np.zeros(t_s.shape[0], dtype=bool)
-    return hold_previous(src[0], src[1], t_s), t_s >= src[0][0]
+        src, name = (gps_vel.t_s, gps_vel.speed_mps), "gps"
+    else:
+        return None
+    # strictly before: at equal times the IMU sample comes first (MeasurementStream.records)
+    held = hold_previous(src[0], src[1], t_s, strict=True)
+    known = t_s > src[0][0]
+    thr = standstill_threshold_mps(name, s, receiver)
+    if name == "gps":
+        assert gps_vel is not None
+        slow = gps_slow(t_s, src[0] - gps_vel.delay_s, src[1], thr)
+        return HeldSpeed(held, known, ~known | ~slow,
+                         gps_vel.delay_s + s.gps_standstill_margin_s, name)
+    return HeldSpeed(held, known, ~known | (np.abs(held) >= thr), 0.0, name)
 
 
 def imu_design_dt_s(t_s: np.ndarray) -> float:
@@ -138,9 +190,8 @@ def imu_design_dt_s(t_s: np.ndarray) -> float:
 
 def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.ndarray,
               euler_case_rad: np.ndarray | None, mount_rpy_rad: np.ndarray,
-              vehicle: VehicleConfig, speed_mps: np.ndarray | None, s: PreprocessSettings,
-              tally: Tally, dt_design_s: float | None = None,
-              speed_known: np.ndarray | bool = True) -> ImuBlock:
+              vehicle: VehicleConfig, speed: HeldSpeed | None, s: PreprocessSettings,
+              tally: Tally, dt_design_s: float | None = None) -> ImuBlock:
     """The IMU block (paper Section V.C) over a whole run.
 
     Args:
@@ -151,21 +202,21 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
             fall back to the attitude filter.
         mount_rpy_rad: (3,) case mounting (rad), :func:`.imu.mounting_rpy`.
         vehicle: lever arm of the IMU.
-        speed_mps: (N,) forward speed held at the sample times (m/s) or None.
-        speed_known: (N,) False before the first speed sample (never judged standstill).
+        speed: forward speed held at the sample times (:func:`forward_speed_at`) or None.
         dt_design_s: filter design period, s (default: the median interval).
     """
     dt = imu_design_dt_s(t_s) if dt_design_s is None else float(dt_design_s)
     f_t = case_to_tractor(accel_case_mps2, mount_rpy_rad)
     w_raw = case_to_tractor(gyro_case_radps, mount_rpy_rad)
     bias = np.zeros_like(w_raw)
-    if speed_mps is None:
+    if speed is None:
         tally.note(IMU, "no speed sensor: gyro bias not removed")
     else:
-        still = standstill_mask(t_s, speed_mps, s) & speed_known
+        still = standstill_mask(t_s, speed.moving, s)
         if not np.any(still):
             tally.note(IMU, "no standstill: gyro bias not removed")
-        bias = gyro_bias_causal(w_raw, still, int(round(s.standstill_min_s / dt)))
+        bias = gyro_bias_causal(t_s, w_raw, still, int(round(s.standstill_min_s / dt)),
+                                speed.lag_s)
     w_t = w_raw - bias
     w_s = lowpass1(s.gyro_tau_s, dt).run(w_t)  # light smoothing before differentiating
     w_dot = backward_difference(t_s, w_s)
@@ -180,12 +231,13 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
         e = np.where(have_unit[:, None], euler_case_rad, 0.0)
         roll, pitch = tractor_roll_pitch_from_unit(e, mount_rpy_rad)
     if not np.all(have_unit):
-        if speed_mps is None:
+        if speed is None:
             tally.note(IMU, "no speed sensor: attitude filter without acceleration "
                             "compensation")
             v = np.zeros(t_s.shape[0])
         else:
-            v = lowpass1(s.speed_tau_s, dt).run(speed_mps)
+            # 0 before the first speed sample, as the streaming path has nothing else
+            v = lowpass1(s.speed_tau_s, dt).run(np.where(speed.known, speed.speed_mps, 0.0))
         v_dot = backward_difference(t_s, v)
         g_t = f_o - vehicle_acceleration_tractor(w_s, v, v_dot)
         r_f, p_f = estimate_roll_pitch(w_t, g_t, AttitudeFilterDesign.of(dt, s))
@@ -264,9 +316,9 @@ def build_stream(run: Run, crs: str | None = None, calibration: Calibration | No
         t_imu = t_of(ic)
         mount = mounting_rpy(run.vehicle, calibration)
         euler = ic.data.get("euler_rad") if ic.has("euler_rad") else None
-        v_imu, v_known = forward_speed_at(t_imu, wheel, radar, gps_vel)
+        held = forward_speed_at(t_imu, wheel, radar, gps_vel, s, receiver)
         imu = imu_block(t_imu, ic["accel_mps2"], ic["gyro_radps"], euler, mount, run.vehicle,
-                        v_imu, s, tally, speed_known=v_known)
+                        held, s, tally)
         if ic.has("mag"):
             mag_t = case_to_tractor(np.asarray(ic.data["mag"], dtype=float), mount)
             mag_heading = heading_block(t_imu, mag_t, imu.roll_rad, imu.pitch_rad,

@@ -32,6 +32,9 @@ class PreprocessSettings:
         standstill_trim_s: ... once this long (s) after it last moved; the gyro's mean
             over such samples is its bias (:mod:`.standstill`).
         standstill_min_s: standstill time (s) needed before the bias estimate is used.
+        gps_standstill_margin_s: with GPS speed as the only speed, a sample joins the bias
+            this long (s) after its delay-corrected report (covers reports up to 1.5 s
+            apart).
         mag_norm_tau_s: time constant of the running mean of the corrected magnetic field's
             magnitude, s ...
         mag_norm_tolerance: ... a sample whose magnitude departs from it by more than this
@@ -52,5 +55,6 @@ class PreprocessSettings:
     standstill_speed_mps: float = 0.05
     standstill_trim_s: float = 0.5
     standstill_min_s: float = 1.0
+    gps_standstill_margin_s: float = 1.5
     mag_norm_tau_s: float = 60.0
     mag_norm_tolerance: float = 0.15

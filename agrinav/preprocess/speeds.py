@@ -19,10 +19,12 @@ WHEEL = "wheel speed"
 RADAR = "radar speed"
 
 
-def hold_previous(t_src_s: np.ndarray, v_src: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:
-    """The latest source sample at or before each query time (zero-order hold, causal);
-    before the first source sample the first value is used. ``v_src`` (K,) or (K, k)."""
-    i = np.searchsorted(t_src_s, t_query_s, side="right") - 1
+def hold_previous(t_src_s: np.ndarray, v_src: np.ndarray, t_query_s: np.ndarray,
+                  strict: bool = False) -> np.ndarray:
+    """The latest source sample at or before each query time (zero-order hold, causal;
+    ``strict``: before it, for a source that comes after the query at equal times); before
+    the first source sample the first value is used. ``v_src`` (K,) or (K, k)."""
+    i = np.searchsorted(t_src_s, t_query_s, side="left" if strict else "right") - 1
     return v_src[np.clip(i, 0, None)]
 
 

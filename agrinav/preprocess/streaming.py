@@ -3,17 +3,15 @@ online mode: :class:`StreamingPreprocessor` takes live sensor messages (the run 
 topics and fields) and returns the stream's typed measurements.
 
 It runs the same recursions as the batch path (the IMU filters are the same IIR filters,
-stepped; speeds are held causally in both), so for the same messages the output agrees with
-``build_stream`` except:
+stepped; speeds are held causally in both, and are 0 for the acceleration compensation
+before the first speed message, when no standstill is judged either), so for the same
+messages the output agrees with ``build_stream`` except:
 
-- before the first speed message the IMU's acceleration compensation uses speed 0 (batch
-  holds the first speed back to the start of the run); in both, no standstill (gyro bias)
-  is judged before it;
-- the source of that speed is chosen as messages arrive (wheel once one has been seen, else
-  valid radar, else GPS), where batch chooses once for the whole run;
+- the source of that speed is chosen as messages arrive (valid radar once one has been
+  seen, else wheel, else GPS), where batch chooses once for the whole run;
 - the IMU filters are designed for ``imu_rate_hz`` when given, else for the first IMU
   interval (batch: the median interval); the first IMU sample is then returned together
-  with the second.
+  with the second;
 - the CRS, when not given, is the UTM zone of the first usable fix that arrives.
 """
 
@@ -39,6 +37,7 @@ from agrinav.preprocess.build import (
     TOPIC_RADAR,
     TOPIC_VEL,
     TOPIC_WHEEL,
+    standstill_threshold_mps,
 )
 from agrinav.preprocess.gps import GPS_FIX, GPS_VEL, velocity_components
 from agrinav.preprocess.iir import IirBank, lowpass1
@@ -82,6 +81,7 @@ class _ImuFilters:
         self.n_still = 0
         self.still_sum = [0.0, 0.0, 0.0]
         self.bias = [0.0, 0.0, 0.0]
+        self.pending: deque[tuple[float, list[float]]] = deque()
 
 
 class StreamingPreprocessor:
@@ -125,6 +125,7 @@ class StreamingPreprocessor:
         self._radar_ref: deque[float] = deque(maxlen=max(int(self.s.radar_window), 1))
         self._radar_ok: float | None = None
         self._gps_speed: float | None = None
+        self._gps_eff: deque[tuple[float, float]] = deque(maxlen=64)
         self._imu: _ImuFilters | None = None
         self._imu_pending: tuple[float, Mapping[str, Any], float | None] | None = None
         self._imu_dt = None if imu_rate_hz is None else 1.0 / float(imu_rate_hz)
@@ -216,6 +217,7 @@ class StreamingPreprocessor:
             return []
         psi, ven = velocity_components(np.array([v]), np.array([float(f["course_deg"])]))
         self._gps_speed = v
+        self._gps_eff.append((t_s - self.delay_s, v))
         return [GpsVelocityRecord(t_s, v, float(psi[0]), ven[0], float(self.delay_s))]
 
     # ------------------------------------------------------------------ speeds
@@ -244,11 +246,38 @@ class StreamingPreprocessor:
             self._radar_ok = signed
         return [SpeedRecord(t_s, signed, not bad, SpeedSource.RADAR)]
 
-    def _speed_now(self) -> float | None:
-        for v in (self._wheel, self._radar_ok, self._gps_speed):
+    def _speed_now(self) -> tuple[float, float, str] | None:
+        """The held forward speed (m/s), its standstill threshold (m/s) and source, in the
+        batch path's order of preference (build.forward_speed_at), or None before any."""
+        for v, src in ((self._radar_ok, "radar"), (self._wheel, "wheel"),
+                       (self._gps_speed, "gps")):
             if v is not None:
-                return v
+                return v, standstill_threshold_mps(src, self.s, self.receiver), src
         return None
+
+    def _gps_slow(self, t_s: float, threshold_mps: float) -> bool:
+        """build.gps_slow for one time: the reports on both sides of ``t_s`` on the
+        delay-corrected axis are below the threshold."""
+        prev = nxt = None
+        for te, v in self._gps_eff:
+            if te <= t_s:
+                prev = v
+            if te >= t_s and nxt is None:
+                nxt = v
+        return (prev is not None and nxt is not None and abs(prev) < threshold_mps
+                and abs(nxt) < threshold_mps)
+
+    @staticmethod
+    def _still_step(st: _ImuFilters, t_s: float, w_raw: list[float], moving: bool,
+                    trim_s: float) -> None:
+        """standstill.standstill_mask and the running sums of gyro_bias_causal, one
+        sample in time order."""
+        if moving:
+            st.last_moving_t = t_s
+        elif t_s - st.last_moving_t >= trim_s:
+            st.n_still += 1
+            for i in range(3):
+                st.still_sum[i] += w_raw[i]
 
     # ------------------------------------------------------------------ IMU
 
@@ -268,8 +297,8 @@ class StreamingPreprocessor:
             return out + self._imu_sample(t_s, f, self._speed_now())
         return self._imu_sample(t_s, f, self._speed_now())
 
-    def _imu_sample(self, t_s: float, f: Mapping[str, Any], v_held: float | None
-                    ) -> list[Measurement]:
+    def _imu_sample(self, t_s: float, f: Mapping[str, Any],
+                    held: tuple[float, float, str] | None) -> list[Measurement]:
         """One IMU sample: the batch path's math (build.imu_block, standstill.py,
         attitude.py, imu.py) written out in floats, one sample at a time."""
         st = self._imu
@@ -280,15 +309,21 @@ class StreamingPreprocessor:
         g_c = [float(v) for v in f["gyro_radps"]]
         f_t = [m[i][0] * a_c[0] + m[i][1] * a_c[1] + m[i][2] * a_c[2] for i in range(3)]
         w_raw = [m[i][0] * g_c[0] + m[i][1] * g_c[1] + m[i][2] * g_c[2] for i in range(3)]
-        if v_held is not None:  # standstill gyro bias (standstill.py)
-            if abs(v_held) >= s.standstill_speed_mps:
-                st.last_moving_t = t_s
-            elif t_s - st.last_moving_t >= s.standstill_trim_s:
-                st.n_still += 1
-                for i in range(3):
-                    st.still_sum[i] += w_raw[i]
-                if st.n_still >= st.min_still:
-                    st.bias = [v / st.n_still for v in st.still_sum]
+        v_held = None if held is None else held[0]
+        # standstill gyro bias (standstill.py)
+        if held is None:
+            st.last_moving_t = t_s  # no speed yet: cannot say it stands still
+        elif held[2] != "gps":
+            self._still_step(st, t_s, w_raw, abs(held[0]) >= held[1], s.standstill_trim_s)
+        else:  # GPS reports late: judge samples once the reports around them are in
+            st.pending.append((t_s, w_raw))
+            lag = self.delay_s + s.gps_standstill_margin_s
+            while st.pending and st.pending[0][0] <= t_s - lag:
+                tk, wk = st.pending.popleft()
+                self._still_step(st, tk, wk, not self._gps_slow(tk, held[1]),
+                                 s.standstill_trim_s)
+        if st.n_still >= st.min_still:
+            st.bias = [v / st.n_still for v in st.still_sum]
         w_t = [w_raw[i] - st.bias[i] for i in range(3)]
         w_s = st.gyro.step(w_t)
         v = st.speed.step([0.0 if v_held is None else v_held])[0]

@@ -171,13 +171,17 @@ def test_standstill_and_causal_gyro_bias():
     s = PreprocessSettings(standstill_speed_mps=0.05, standstill_trim_s=0.5)
     t = np.arange(0.0, 3.0, 0.25)  # 12 samples
     v = np.array([0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0.01, 0.2], dtype=float)
-    still = standstill_mask(t, v, s)
+    still = standstill_mask(t, np.abs(v) >= 0.05, s)
     # still from the start; after moving (t = 0.75, 1.0) only from 0.5 s later (t >= 1.5)
     np.testing.assert_array_equal(still, [1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 0])
     gyro = np.tile([0.01, -0.02, 0.03], (12, 1))
     gyro[3:5] += 0.5  # turning while moving: not part of the bias
     gyro[6] += 0.004
-    bias = gyro_bias_causal(gyro, still, min_samples=4)
+    bias = gyro_bias_causal(t, gyro, still, min_samples=4)
     np.testing.assert_allclose(bias[:6], 0.0)  # fewer than 4 still samples so far
     np.testing.assert_allclose(bias[6], [0.011, -0.019, 0.031])  # 4 samples, one off
     np.testing.assert_allclose(bias[-1], np.array([0.01, -0.02, 0.03]) + 0.004 / 8)
+    # a late speed source: a sample joins only lag_s after its time
+    late = gyro_bias_causal(t, gyro, still, min_samples=4, lag_s=0.5)
+    np.testing.assert_allclose(late[8], bias[6])  # t = 2.0 sees the samples up to 1.5 s
+    np.testing.assert_allclose(late[:8], 0.0)

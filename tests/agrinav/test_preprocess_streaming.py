@@ -162,3 +162,23 @@ def test_crs_chosen_from_first_fix_and_imu_held_until_rate_known():
     assert sp.push("/imu", 10_000_000, msg) == []  # held until the rate is known
     two = sp.push("/imu", 30_000_000, msg)
     assert [r.t_s for r in two] == pytest.approx([0.01, 0.03])
+
+
+def test_gps_as_the_only_speed_matches_batch_and_removes_the_bias():
+    sim = sim_run.simulate("parallel-ii", 30.0, seed=8)
+    topics = {k: v for k, v in sim.topics.items()
+              if k in ("/imu", "/gps/fix", "/gps/velocity")}
+    b = build_stream(Run("s", sim.vehicle, topics, {}, ReadReport()), receiver=sim.receiver)
+    sp = StreamingPreprocessor(sim.vehicle, sim.receiver, b.crs, b.t0_ns, imu_rate_hz=100.0)
+    out = [r for m in iter_columns(topics) for r in sp.push(m.topic, m.t_ns, m.fields)]
+    recs = _of(out, ImuRecord)
+    np.testing.assert_allclose([r.yaw_rate_radps for r in recs], b.imu.yaw_rate_radps,
+                               atol=1e-9)
+    np.testing.assert_allclose([r.roll_rad for r in recs], b.imu.roll_rad, atol=1e-9)
+    # the first standstill (5 s) is judged once the delayed GPS speeds around it are in
+    from agrinav.frames import rot_rpy
+
+    bias_t = rot_rpy(*sim.vehicle.imu_mounting_rpy_rad) @ np.array(sim.truth.gyro_bias_radps)
+    k = b.imu.t_s > 10.0
+    assert np.all(np.abs(b.imu.gyro_bias_radps[k] - bias_t) < 2e-3)
+    assert np.all(b.imu.gyro_bias_radps[b.imu.t_s < 3.0] == 0.0)
