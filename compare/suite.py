@@ -148,6 +148,7 @@ class DriveSummary:
     failures: dict[str, list[str]]
     verdicts: tuple[str, ...] = ()
     short: bool = False
+    judged: bool = True
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,7 @@ class SuiteResult:
 
     @property
     def accepted(self) -> bool:
-        return not any(d.short for d in self.drives)
+        return all(d.judged and not d.short for d in self.drives)
 
     def summary_line(self) -> str:
         parts = []
@@ -177,7 +178,8 @@ class SuiteResult:
             ekf = d.rel_pct.get("ekf")
             parts.append(f"{d.drive} ekf rel {ekf.text() if ekf else '–'}%"
                          + (" SHORT" if d.short else ""))
-        verdict = "acceptance met" if self.accepted else "acceptance NOT met"
+        verdict = ("acceptance met" if self.accepted else "acceptance not judged"
+                   if not any(d.judged for d in self.drives) else "acceptance NOT met")
         return (f"suite: {len(self.drives)} drives x {self.seeds} seeds ({self.duration_s:g} "
                 f"s, sigma {self.sigma_s:g} s): {'; '.join(parts)}; {verdict}; report "
                 f"{self.report_html}")
@@ -211,7 +213,11 @@ def summarize_drive(drive: str, comparisons: list[Comparison], backends: tuple[s
     summ = DriveSummary(drive, PAPER_TABLE_III.get(drive), abs_pct, rel_pct, abs_c, rel_c,
                         sweep, head, failures)
     verdicts, short = judge(summ, backends)
-    return DriveSummary(**{**summ.__dict__, "verdicts": tuple(verdicts), "short": short})
+    judged = "ekf" in backends
+    if not judged:
+        verdicts.insert(0, "acceptance not judged: the EKF was not among the back ends run")
+    return DriveSummary(**{**summ.__dict__, "verdicts": tuple(verdicts), "short": short,
+                           "judged": judged})
 
 
 def _why(d: DriveSummary, name: str, target: float | None) -> list[str]:
@@ -294,7 +300,7 @@ def run_suite(drives: tuple[str, ...], out_dir: str | Path,
               backends: list[str] | tuple[str, ...] = BACKENDS, seeds: int = 3,
               duration_s: float = DEFAULT_DURATION_S, sigma_s: float = m.DEFAULT_SIGMA_S,
               lag_s: float | None = None, quiet: bool = False, figures: bool = True,
-              simulate: Callable[[str, Path, float, int], Path] = simulate_drive
+              simulate: Callable[[str, Path, float, int], Path] | None = None
               ) -> SuiteResult:
     """Simulate, compare and report every drive for ``seeds`` seeds (:func:`drive_seed`).
 
@@ -313,8 +319,9 @@ def run_suite(drives: tuple[str, ...], out_dir: str | Path,
         lag_s: ``fg`` lag, s.
         quiet: no progress bar.
         figures: draw per-drive figures.
-        simulate: ``(drive, path, duration_s, seed) -> path`` (tests swap in their own).
+        simulate: ``(drive, path, duration_s, seed) -> path``; None: :func:`simulate_drive`.
     """
+    simulate = simulate or simulate_drive
     if seeds < 1:
         raise InputError(f"seeds must be at least 1, got {seeds}")
     root = ensure_dir(out_dir)
@@ -375,7 +382,8 @@ def suite_table(res: SuiteResult) -> tuple[list[str], list[list[str]]]:
             row += [d.abs_pct[e].text() if e in d.abs_pct else "–",
                     d.rel_pct[e].text() if e in d.rel_pct else "–"]
         g = d.abs_cep95_m.get("gps")
-        row += [g.text(2) if g else "–", "SHORT" if d.short else "met"]
+        row += [g.text(2) if g else "–",
+                "SHORT" if d.short else ("met" if d.judged else "not judged")]
         rows.append(row)
     return head, rows
 
@@ -449,7 +457,7 @@ def suite_dict(res: SuiteResult, per_seed: dict[str, list[dict]]) -> dict:
             "rel_improvement_pct_by_sigma": {
                 k: {f"{s:g}": _spread_json(v) for s, v in sw.items()}
                 for k, sw in d.by_sigma.items()},
-            "acceptance_met": not d.short,
+            "acceptance_met": d.judged and not d.short,
             "verdicts": list(d.verdicts),
             "seeds": per_seed.get(d.drive, []),
         } for d in res.drives},
@@ -480,9 +488,13 @@ def write_suite_report(res: SuiteResult, per_seed: dict[str, list[dict]]) -> Non
              f"{ACCEPT_MARGIN_PP:g} pp of the paper's or better on every drive, and the "
              f"smoother's ({SMOOTHER}) at least the EKF's. Each drive's folder holds its "
              f"single-run report.")
-    verdict = ("All acceptance figures are met." if res.accepted else
-               "Acceptance is NOT met on: "
-               + ", ".join(d.drive for d in res.drives if d.short) + ".")
+    if res.accepted:
+        verdict = "All acceptance figures are met."
+    elif not any(d.judged for d in res.drives):
+        verdict = "Acceptance not judged: the EKF was not run."
+    else:
+        verdict = ("Acceptance is NOT met on: "
+                   + ", ".join(d.drive for d in res.drives if d.short or not d.judged) + ".")
     md = ["# agrinav suite: our estimators vs the paper's Table III", "", intro, "",
           f"**{verdict}**", "", md_table(head, rows), "", "## Verdicts per drive", ""]
     body = ["<h1>agrinav suite: our estimators vs the paper's Table III</h1>",

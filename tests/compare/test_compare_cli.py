@@ -98,3 +98,22 @@ def test_demo_without_the_bundled_run_says_how_to_make_it(tmp_path, capsys, monk
                         (tmp_path / "missing.mcap", ("gps",), False))
     _one_line_error(capsys, 2, "agrinav simulate parallel-ii",
                     main(["demo", "-o", str(tmp_path / "d")]))
+
+
+def test_compare_scenarios_from_the_cli(sim_run, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    import compare.suite as su
+
+    monkeypatch.setattr(su, "simulate_drive",
+                        lambda drive, path, duration_s, seed: shutil.copyfile(sim_run, path))
+    out = tmp_path / "suite"
+    rc = main(["compare", "--scenarios", "road", "-o", str(out), "--seeds", "1",
+               "--backends", "gps", "--duration", "120", "--no-figures", "--quiet"])
+    assert rc == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("suite: 1 drives x 1 seeds (120 s") and str(out) in line
+    doc = json.loads((out / "suite.json").read_text())
+    assert doc["drives"]["road"]["paper_rel_pct"] == 47.4
+    assert "acceptance not judged" in line and doc["acceptance_met"] is False
+    assert (out / "road" / "metrics.json").is_file()
