@@ -68,7 +68,9 @@ def bench(run_path: Path, backend: str, rate: float, workdir: Path) -> dict[str,
     t0 = time.monotonic()
     rss_warm = None
     rss_peak = rss_start
+    backlog_max = 0
     while not svc.wait(1.0):
+        backlog_max = max(backlog_max, svc._inq.qsize())
         rss = proc.memory_info().rss
         rss_peak = max(rss_peak, rss)
         if rss_warm is None and (time.monotonic() - t0) * rate >= 60.0:
@@ -85,6 +87,8 @@ def bench(run_path: Path, backend: str, rate: float, workdir: Path) -> dict[str,
         "log_dropped": svc.health.log_dropped, "estimates": h.estimates, "outputs": h.outputs,
         "udp_received": udp.blocks, "p50_ms": 1e3 * h.latency_p50_s,
         "p99_ms": 1e3 * h.latency_p99_s, "max_ms": 1e3 * h.latency_max_s, "wall_s": wall,
+        "proc_p50_ms": 1e3 * h.processing_p50_s, "proc_p99_ms": 1e3 * h.processing_p99_s,
+        "backlog_max": backlog_max, "bridged": h.extrapolated,
         "rss_growth_mb": (rss_end - (rss_warm or rss_start)) / 2**20,
         "rss_growth_from_start_mb": (rss_end - rss_start) / 2**20,
         "rss_peak_mb": rss_peak / 2**20, "log_parts": len(summary.log_parts),
@@ -116,12 +120,14 @@ def main() -> int:
             ok_mem = r["rss_growth_mb"] <= TARGET_RSS_MB
             print(f"== {be}: latency p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms "
                   f"(target <= {TARGET_P99_MS[be]:g}: {'met' if ok_lat else 'NOT met'}), "
-                  f"max {r['max_ms']:.1f} ms")
+                  f"max {r['max_ms']:.1f} ms; without queueing (from the estimator taking the "
+                  f"input) p50 {r['proc_p50_ms']:.2f} ms, p99 {r['proc_p99_ms']:.2f} ms; "
+                  f"most inputs waiting {r['backlog_max']}")
             print(f"   inputs replayed {r['replayed']}, processed {r['processed']}, dropped "
                   f"{r['dropped']}, late {r['late']}, log drops {r['log_dropped']} "
                   f"({'none dropped' if ok_drop else 'INPUT LOST'}); estimates "
-                  f"{r['estimates']}, NMEA sets sent {r['outputs']}, received "
-                  f"{r['udp_received']}")
+                  f"{r['estimates']} ({r['bridged']} output epochs bridged), NMEA sets sent "
+                  f"{r['outputs']}, received {r['udp_received']}")
             print(f"   RSS growth {r['rss_growth_mb']:.1f} MB after warm-up (target <= "
                   f"{TARGET_RSS_MB:g}: {'met' if ok_mem else 'NOT met'}), "
                   f"{r['rss_growth_from_start_mb']:.1f} MB from start, peak "

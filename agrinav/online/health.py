@@ -107,6 +107,9 @@ class HealthSnapshot:
     log_dropped: int = 0
     reconnects: int = 0
     notes: dict[str, int] = field(default_factory=dict)
+    processing_p50_s: float = math.nan
+    processing_p99_s: float = math.nan
+    backlog: int = 0
 
     def sensor(self, topic: str) -> SensorState | None:
         for s in self.sensors:
@@ -137,6 +140,7 @@ class Health:
     _mark_mono: float = field(default_factory=time.monotonic)
     _rates: dict[str, float] = field(default_factory=dict)
     latency: LatencyHistogram = field(default_factory=LatencyHistogram)
+    processing: LatencyHistogram = field(default_factory=LatencyHistogram)
     processed: int = 0
     dropped: int = 0
     late: int = 0
@@ -150,6 +154,7 @@ class Health:
     log_files: int = 0
     log_dropped: int = 0
     reconnects: int = 0
+    backlog: int = 0
     notes: dict[str, int] = field(default_factory=dict)
 
     # ---- updates (any thread)
@@ -185,9 +190,13 @@ class Health:
             for k, v in values.items():
                 setattr(self, k, v)
 
-    def add_latency(self, latency_s: float) -> None:
+    def add_latency(self, latency_s: float, processing_s: float | None = None) -> None:
+        """One output's latency from its input's arrival (s) and, optionally, from the
+        moment the estimator took that input (s: processing without queueing)."""
         with self._lock:
             self.latency.add(latency_s)
+            if processing_s is not None:
+                self.processing.add(processing_s)
 
     # ---- reading
     def malformed_counts(self) -> dict[str, int]:
@@ -232,6 +241,8 @@ class Health:
                 log_messages=self.log_messages, log_files=self.log_files,
                 extrapolated=self.extrapolated, log_dropped=self.log_dropped,
                 reconnects=self.reconnects, notes=dict(self.notes),
+                processing_p50_s=self.processing.quantile(0.5),
+                processing_p99_s=self.processing.quantile(0.99), backlog=self.backlog,
             )
 
     def status_line(self, now_mono: float | None = None) -> str:
@@ -254,6 +265,8 @@ class Health:
                else "latency -")
         lag = f"lag {s.lag_s:.2f}s" if math.isfinite(s.lag_s) else "lag -"
         bad = sum(s.malformed.values())
+        if s.backlog > 100:
+            lat += f", {s.backlog} inputs queued (estimator behind)"
         return (f"online: {sensors} | {lag} | {lat} | {outage} | out {s.outputs} "
                 f"({s.output_clients} tcp clients) | malformed {bad}, late {s.late}, "
                 f"dropped {s.dropped} | log {s.log_messages} msgs")

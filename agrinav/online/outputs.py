@@ -86,7 +86,7 @@ class NmeaOutputs(threading.Thread):
         super().__init__(name="nmea outputs", daemon=True)
         self.health = health
         self.invalid_after_s = invalid_after_s
-        self._q: queue.SimpleQueue[tuple[bytes, int] | None] = queue.SimpleQueue()
+        self._q: queue.SimpleQueue[tuple[bytes, int, int] | None] = queue.SimpleQueue()
         self._servers: list[socket.socket] = []
         self._udp: list[tuple[socket.socket, tuple[str, int]]] = []
         self._clients: list[_Client] = []
@@ -126,10 +126,11 @@ class NmeaOutputs(threading.Thread):
         """The (host, port) each TCP server listens on (port 0 resolved)."""
         return [s.getsockname()[:2] for s in self._servers]
 
-    def send(self, block: bytes, recv_ns: int) -> None:
+    def send(self, block: bytes, recv_ns: int, start_ns: int | None = None) -> None:
         """Queue one NMEA block; ``recv_ns`` is the perf_counter_ns arrival of the input
-        that produced it (latency is measured when the block leaves)."""
-        self._q.put((block, recv_ns))
+        that produced it, ``start_ns`` when the estimator took that input from its queue
+        (latencies are measured when the block leaves)."""
+        self._q.put((block, recv_ns, recv_ns if start_ns is None else start_ns))
 
     def stop(self) -> None:
         self._halt.set()
@@ -161,9 +162,10 @@ class NmeaOutputs(threading.Thread):
             if item is None:
                 break
             if item:
-                block, recv_ns = item
+                block, recv_ns, start_ns = item
                 self._write(block)
-                self.health.add_latency((time.perf_counter_ns() - recv_ns) * 1e-9)
+                now_ns = time.perf_counter_ns()
+                self.health.add_latency((now_ns - recv_ns) * 1e-9, (now_ns - start_ns) * 1e-9)
                 self.health.add("outputs")
                 last_data = time.monotonic()
             self._accept()

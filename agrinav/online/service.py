@@ -247,6 +247,7 @@ class OnlineService:
         self._next_out_ns = -(2**62)
         self._next_state_log_ns = -(2**62)
         self._last_est: Estimate | None = None
+        self._taken_ns = 0
         self._newest_in_ns = -(2**62)
         self._gps_quality = 1
         self._gps_sats = -1
@@ -412,6 +413,7 @@ class OnlineService:
             self._process(r)
 
     def _process(self, m: InputMessage) -> None:
+        self._taken_ns = time.perf_counter_ns()
         self.health.add("processed")
         if self.log is not None:
             self.log.put(m.topic, m.t_ns, {"t_ns": m.t_ns, **m.fields})
@@ -520,7 +522,7 @@ class OnlineService:
         fix = OutputFix(t_ns, lat, lon, alt, speed, course, quality, self._gps_sats,
                         self._gps_hdop)
         assert self.outputs is not None
-        self.outputs.send(nmea_block(fix), recv_ns)
+        self.outputs.send(nmea_block(fix), recv_ns, self._taken_ns)
         if self.log is not None:
             self._log_fix(t_ns, fix, e)
             if not predicted and t_ns >= self._next_state_log_ns:
@@ -582,6 +584,7 @@ class OnlineService:
     def _status_main(self) -> None:
         period = self.config.status_every_s
         while not self.stop_event.wait(period) and not self.done.is_set():
+            self.health.set(backlog=self._inq.qsize())
             print(self.health.status_line(), file=self._status_stream, flush=True)
 
 
