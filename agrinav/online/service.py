@@ -367,6 +367,8 @@ class OnlineService:
     def _estimator_main(self) -> None:
         try:
             self._estimator_loop()
+        except AgrinavError as exc:  # e.g. a back end that cannot start: one line
+            self.error = str(exc)
         except Exception as exc:  # noqa: BLE001 - a bug in a back end: end the session
             import traceback
 
