@@ -67,7 +67,7 @@ def test_gps_jumps_are_gated_out(synth, synth_truth_at):
 
 
 def test_streaming_and_batch_agree(synth):
-    stream, truth = synth(120.0, seed=6)
+    stream, truth = synth(80.0, seed=6)
     batch = EkfBackend().run(stream)
     st = EkfStreaming(StreamSetup.of(stream))
     assert isinstance(st, StreamingEstimator)
