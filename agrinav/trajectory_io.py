@@ -200,6 +200,20 @@ def _state_payloads(traj: Trajectory, t_ns: np.ndarray) -> list[bytes]:
     return out
 
 
+def estimate_messages(traj: Trajectory) -> list[tuple[int, str, bytes]]:
+    """(t_ns, topic, JSON payload) of a trajectory's ``/estimate/<name>/fix`` (Foxglove
+    LocationFix) and ``/estimate/<name>/state`` messages, in time order."""
+    t_ns = _t_ns(traj)
+    geo = _geo(np.asarray(traj.pos_enu_m, dtype=float), traj.crs)
+    fixes = _fix_payloads(traj, t_ns, geo)
+    states = _state_payloads(traj, t_ns)
+    fix_topic, state_topic = f"/estimate/{traj.name}/fix", f"/estimate/{traj.name}/state"
+    out = []
+    for tn, fb, sb in zip(t_ns.tolist(), fixes, states, strict=True):
+        out += [(tn, fix_topic, fb), (tn, state_topic, sb)]
+    return out
+
+
 def write_trajectory_mcap(path: str | Path, traj: Trajectory,
                           vehicle: VehicleConfig | None = None) -> Path:
     """Write ``/estimate/<name>/fix`` (LocationFix) and ``/estimate/<name>/state``."""
@@ -207,17 +221,11 @@ def write_trajectory_mcap(path: str | Path, traj: Trajectory,
 
     if not np.all(np.isfinite(traj.pos_enu_m)):
         raise InputError(f"{path}: the trajectory has non-finite positions")
-    t_ns = _t_ns(traj)
-    geo = _geo(np.asarray(traj.pos_enu_m, dtype=float), traj.crs)
-    fixes = _fix_payloads(traj, t_ns, geo)
-    states = _state_payloads(traj, t_ns)
     meta = {TRAJECTORY_METADATA: {"name": traj.name, "crs": traj.crs,
                                   "t0_ns": str(traj.t0_ns)}}
-    fix_topic, state_topic = f"/estimate/{traj.name}/fix", f"/estimate/{traj.name}/state"
     with RunWriter(path, vehicle, meta) as w:
-        for tn, fb, sb in zip(t_ns.tolist(), fixes, states, strict=True):
-            w.write(fix_topic, tn, fb)
-            w.write(state_topic, tn, sb)
+        for tn, topic, data in estimate_messages(traj):
+            w.write(topic, tn, data)
     return Path(path)
 
 
