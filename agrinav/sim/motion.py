@@ -275,7 +275,10 @@ def drive(plan: Plan, duration_s: float, rate_hz: float, wheelbase_m: float,
     px, py = hitch.pivot_m[0], hitch.pivot_m[1]
     pivot = xy + np.stack([px * c - py * sn, px * sn + py * c], -1)
     pivot_vel = vh + psi_rate[:, None] * np.stack([-px * sn - py * c, px * c - py * sn], -1)
-    psi_i = hitch_heading(t, pivot_vel, plan.heading0_rad, hitch.axle_distance_m)
+    # the trailer responds over d / v >= 0.4 s: integrate at 1/5 of the rate, interpolate
+    sub = np.unique(np.r_[np.arange(0, n, 5), n - 1])
+    psi_i = np.interp(t, t[sub], hitch_heading(t[sub], pivot_vel[sub], plan.heading0_rad,
+                                               hitch.axle_distance_m))
     ui = np.stack([np.cos(psi_i), np.sin(psi_i)], -1)
     ni = np.stack([-ui[:, 1], ui[:, 0]], -1)
     work = pivot - hitch.working_distance_m * ui + hitch.working_lateral_m * ni

@@ -35,7 +35,7 @@ START_NS = 1_747_296_000 * 1_000_000_000  # 2025-05-15T08:00:00Z
 CRS = "EPSG:32635"
 ORIGIN_LAT_DEG = 60.2245
 ORIGIN_LON_DEG = 24.8120
-MAX_DURATION_S = 6 * 3600.0  # memory: about 0.5 GB per simulated hour at 100 Hz
+MAX_DURATION_S = 6 * 3600.0  # memory: about 0.4 GB per simulated hour, more while writing
 SIM_METADATA = "agrinav.sim"
 
 # Independent random streams (a change in one sensor leaves the others' noise alone).
