@@ -131,7 +131,8 @@ class RotatingRunLog(threading.Thread):
         for p in self.recovered:
             warn(f"agrinav online: recovered the partial log {p} (a session was killed)")
         self._index = next_part_index(self.base)
-        self._q: queue.Queue[tuple[str, int, Any] | None] = queue.Queue(max_queue)
+        self._max_queue = max_queue
+        self._q: queue.SimpleQueue[tuple[str, int, Any] | None] = queue.SimpleQueue()
         self._writer: FlushingRunWriter | None = None
         self._opened = 0.0
         self.parts: list[Path] = []
@@ -140,10 +141,10 @@ class RotatingRunLog(threading.Thread):
 
     def put(self, topic: str, t_ns: int, msg: Mapping[str, Any]) -> None:
         """Queue one message (never blocks)."""
-        try:
-            self._q.put_nowait((topic, t_ns, msg))
-        except queue.Full:
+        if self._q.qsize() >= self._max_queue:  # the disk cannot keep up
             self.health.add("log_dropped")
+            return
+        self._q.put((topic, t_ns, msg))
 
     def set_metadata(self, name: str, record: Mapping[str, str]) -> None:
         """A metadata record for this and every later part."""
@@ -155,7 +156,8 @@ class RotatingRunLog(threading.Thread):
         if self.is_alive():
             self._q.put(None)
             self.join()
-        elif self._writer is not None:
+        elif self._writer is not None:  # never started: write what is queued here
+            self._drain()
             self._finish()
         if self._error is not None:
             raise InputError(f"--log {self.base}: writing failed ({self._error})")

@@ -167,3 +167,13 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys, args):
     err = capsys.readouterr().err
     assert code == 2, err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_a_log_that_cannot_keep_up_drops_and_counts_never_blocks(tmp_path: Path):
+    h = Health()
+    log = RotatingRunLog(tmp_path / "slow.mcap", VehicleConfig(), h, max_queue=5)
+    for i in range(8):  # the writer thread is not running: nothing drains the queue
+        log.put("/vehicle/wheel_speed", T_NS + i, {"t_ns": T_NS + i, "speed_mps": 1.0})
+    assert h.log_dropped == 3
+    (part,) = log.close()
+    assert len(read_run(part)["/vehicle/wheel_speed"]) == 5
