@@ -69,6 +69,9 @@ class EkfConfig:
         init_heading_sigma_course_deg, init_heading_sigma_mag_deg,
         init_heading_sigma_displacement_deg: initial heading sigma by its source, deg.
         init_min_displacement_m: displacement between fixes that fixes the start heading, m.
+        init_max_wait_s: a tractor parked this long after the first fix with no heading
+            source starts with an unknown heading (sigma 180 deg), s.
+        init_parked_speed_mps: below this speed (wheel, radar or GPS) it counts as parked.
     """
 
     q_pos_m: tuple[float, float, float] = (0.3, 0.3, 0.05)
@@ -109,6 +112,8 @@ class EkfConfig:
     init_heading_sigma_mag_deg: float = 10.0
     init_heading_sigma_displacement_deg: float = 15.0
     init_min_displacement_m: float = 15.0
+    init_max_wait_s: float = 30.0
+    init_parked_speed_mps: float = 0.3
 
     def __post_init__(self) -> None:
         for f in fields(self):

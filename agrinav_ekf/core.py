@@ -67,7 +67,8 @@ def stationary_covariance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class InitialState:
     """The filter's first state: time (s since t0), mean (n,), covariance (n, n), and what
-    fixed the heading (``course``, ``magnetometer`` or ``displacement``)."""
+    fixed the heading (``course``, ``magnetometer``, ``displacement``, or ``unknown`` when a
+    parked start timed out)."""
 
     t_s: float
     x: np.ndarray
@@ -85,6 +86,7 @@ class Startup:
         self.lever = np.asarray(vehicle.gps_antenna_m, dtype=float)
         self.layout = layout
         self.first_fix: np.ndarray | None = None
+        self.first_fix_s: float | None = None
         self.fix: tuple[float, np.ndarray, float, float] | None = None
         self.speed_mps: float | None = None
         self.gps_speed_mps: float | None = None
@@ -103,6 +105,7 @@ class Startup:
         self.fix = (t_s, np.asarray(pos_enu_m, dtype=float), hdop, vdop)
         if self.first_fix is None:
             self.first_fix = self.fix[1]
+            self.first_fix_s = t_s
             return None
         d = self.fix[1][:2] - self.first_fix[:2]
         if math.hypot(d[0], d[1]) >= self.cfg.init_min_displacement_m:
@@ -131,6 +134,18 @@ class Startup:
             return None
         return self._make(t_s, heading_rad, self.cfg.init_heading_sigma_mag_deg,
                           "magnetometer")
+
+    def parked_timeout(self, t_s: float) -> InitialState | None:
+        """Start with an unknown heading (sigma 180 deg) when the tractor has stood still
+        for ``init_max_wait_s`` since the first fix with no heading source: the position
+        is still worth estimating, and the first GPS course or magnetometer reading once
+        it moves fixes the heading."""
+        if self.first_fix_s is None or t_s - self.first_fix_s < self.cfg.init_max_wait_s:
+            return None
+        speeds = [abs(v) for v in (self.speed_mps, self.gps_speed_mps) if v is not None]
+        if speeds and max(speeds) >= self.cfg.init_parked_speed_mps:
+            return None
+        return self._make(t_s, 0.0, 180.0, "unknown")
 
     def _make(self, t_s: float, psi: float, sigma_psi_deg: float, source: str) -> InitialState:
         cfg, lay = self.cfg, self.layout

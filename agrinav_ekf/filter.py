@@ -176,12 +176,15 @@ def _start(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig,
                 st.add_speed(float(blk.speed_mps[r]))
         elif k == MAG:
             init = st.add_heading(t, float(m.heading_rad[r]))
+        if init is None:
+            init = st.parked_timeout(t)
         if init is not None:
             return init, i + 1
     raise EstimationError(
         "the EKF could not start: no heading from GPS course (never above "
         f"{cfg.min_course_speed_mps} m/s), magnetometer or {cfg.init_min_displacement_m} m "
-        "of displacement between fixes")
+        f"of displacement between fixes, and never parked {cfg.init_max_wait_s} s after the "
+        "first fix")
 
 
 @dataclass(frozen=True)

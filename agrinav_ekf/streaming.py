@@ -205,5 +205,7 @@ class EkfStreaming:
                 init = st.add_heading(t, m.heading_rad)
             else:
                 core.magnetometer(m.heading_rad)
+        if init is None and core is None:
+            init = st.parked_timeout(t)
         if init is not None:
             self._started(init)

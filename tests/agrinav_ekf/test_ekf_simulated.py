@@ -112,3 +112,29 @@ def test_rts_pass_reduces_error(sim):
     assert rms[True] < rms[False]
     out = (case.truth_t_s >= 150) & (case.truth_t_s < 210)
     assert out.any()
+
+
+def test_parked_start_with_unknown_heading(sim):
+    """A parked receiver never gives a heading: after init_max_wait_s the filter starts with
+    an unknown heading and still estimates the position."""
+    case = sim(scenario="stationary", duration_s=120.0, seed=2)
+    b = EkfBackend()
+    traj = b.run(case.stream)
+    pos, _ = case.truth_at(traj.t_s)
+    err = np.hypot(*(traj.pos_enu_m[:, :2] - pos[:, :2]).T)
+    assert traj.t_s[0] <= 35.0 and len(traj) > 800
+    assert np.all(np.isfinite(traj.pos_enu_m)) and np.quantile(err, 0.95) < 12.0
+
+
+def test_unknown_start_heading_is_found_once_moving(sim):
+    from agrinav_ekf.filter import forward_pass
+
+    case = sim(duration_s=300.0, seed=3, outages=((150.0, 60.0),))
+    cfg = EkfConfig(init_max_wait_s=0.0, init_parked_speed_mps=10.0)
+    fp, _ = forward_pass(case.stream, cfg)
+    assert fp.init.heading_source == "unknown"
+    traj = EkfBackend(config=cfg).run(case.stream)
+    _, psi = case.truth_at(traj.t_s)
+    herr = np.abs((traj.heading_rad - psi + np.pi) % (2 * np.pi) - np.pi)
+    later = traj.t_s > traj.t_s[0] + 60.0
+    assert np.quantile(herr[later & (traj.t_s < 150)], 0.9) < np.radians(10.0)
