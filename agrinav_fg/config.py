@@ -47,6 +47,8 @@ class FgConfig:
         gps_vel_sigma_mps: GPS East/North velocity sigma, m/s.
         course_sigma_rad: GPS course heading sigma, rad (None: the receiver's).
         course_min_speed_mps: course is used above this GPS speed, m/s.
+        course_delay_sigma_s: uncertainty of the stream's GPS velocity delay, s; the course
+            and velocity sigmas grow with the turn rate times this.
         wheel_sigma_mps, radar_sigma_mps: forward speed sigmas, m/s.
         speed_huber_k: Huber threshold on speed residuals (sigmas).
         speed_scale_sigma: relative sigma of wheel slip / radar scale errors (a speed's sigma
@@ -73,6 +75,7 @@ class FgConfig:
         relinearize_accel_bias_mps2, relinearize_gyro_bias_radps: ISAM2 relinearization
             thresholds per variable type.
         relinearize_skip: ISAM2 relinearizes every this many updates.
+        wildfire_threshold: ISAM2 stops propagating solution changes smaller than this.
         marginal_sigma: compute each keyframe's marginal covariance (sigma_en_m).
         batch_max_iterations: Levenberg-Marquardt iterations of the batch pass.
     """
@@ -104,6 +107,7 @@ class FgConfig:
     gps_vel_sigma_mps: float = 0.3
     course_sigma_rad: float | None = None
     course_min_speed_mps: float = 1.0
+    course_delay_sigma_s: float = 0.4
     wheel_sigma_mps: float = 0.25
     radar_sigma_mps: float = 0.15
     speed_huber_k: float = 1.5
@@ -132,6 +136,7 @@ class FgConfig:
     relinearize_accel_bias_mps2: float = 0.01
     relinearize_gyro_bias_radps: float = 0.001
     relinearize_skip: int = 1
+    wildfire_threshold: float = 1e-5
     marginal_sigma: bool = True
     batch_max_iterations: int = 30
 

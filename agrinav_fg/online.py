@@ -122,6 +122,9 @@ def _isam_params(cfg: FgConfig, colored_dim: int) -> gtsam.ISAM2Params:
     p.setRelinearizeThreshold(thr)
     p.relinearizeSkip = cfg.relinearize_skip
     p.findUnusedFactorSlots = True  # reuse slots of marginalized factors: flat memory
+    gn = gtsam.ISAM2GaussNewtonParams()
+    gn.setWildfireThreshold(cfg.wildfire_threshold)  # the default 1e-3 truncates updates
+    p.setOptimizationParams(gn)
     return p
 
 
@@ -658,9 +661,14 @@ class FgStreaming:
         m = d.rec
         xk = _sym("x", near.index)
         va, vb = _sym("v", a.index), _sym("v", b.index)
-        into.add(fac.gps_velocity_factor(xk, va, vb, w, _cross(omega, self._l_ant),
-                                         m.vel_en_mps, self.cfg.gps_vel_sigma_mps,
-                                         self.cfg.gps_huber_k))
+        # the delay itself is uncertain (calibrated or nominal): what changes within that
+        # time is noise too, the turn rate for the course and v * rate for the velocity
+        rate = abs(float(omega[2]))
+        dly = self.cfg.course_delay_sigma_s
+        into.add(fac.gps_velocity_factor(
+            xk, va, vb, w, _cross(omega, self._l_ant), m.vel_en_mps,
+            math.hypot(self.cfg.gps_vel_sigma_mps, m.speed_mps * rate * dly),
+            self.cfg.gps_huber_k))
         if m.speed_mps >= self.cfg.course_min_speed_mps:
             # course = heading + atan2(lateral, forward speed of the antenna)
             fwd = float(a.pose.rotation().matrix()[:, 0] @ a.vel_enu_mps)
@@ -668,7 +676,8 @@ class FgStreaming:
             psi = m.course_rad - math.atan2(omega[2] * self._r_ant[0], v_signed)
             if v_signed < 0.0:
                 psi += math.pi
-            into.add(fac.heading_factor(xk, float(wrap_angle(psi)), self._course_sigma,
+            into.add(fac.heading_factor(xk, float(wrap_angle(psi)),
+                                        math.hypot(self._course_sigma, rate * dly),
                                         self.cfg.gps_huber_k))
 
     # ------------------------------------------------------------------ solve
@@ -691,6 +700,9 @@ class FgStreaming:
             self._recover(op, exc)
             return
         self._commit(st, f)
+        if self._record:
+            # keep the lag-smoothed values of the whole window: the batch pass starts there
+            self.values_all.update(est)
         self.update_wall_s.append(time.perf_counter() - t_wall)
 
     def _read_state(self, est: gtsam.Values, prior: KeyframeState) -> KeyframeState:
@@ -712,7 +724,7 @@ class FgStreaming:
 
     def _commit(self, st: KeyframeState, factors: gtsam.NonlinearFactorGraph) -> None:
         if self._record:
-            # the whole-run graph, initialized with the at-time estimates
+            # the whole-run graph; its values start at the at-time estimates
             self.graph_all.push_back(factors)
             i = st.index
             self.values_all.insert(_sym("x", i), st.pose)

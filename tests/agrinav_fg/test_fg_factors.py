@@ -77,7 +77,7 @@ def test_gps_position_jacobians(rng):
     for _ in range(5):
         v = gtsam.Values()
         v.insert(X[0], _pose(rng))
-        v.insert(C[0], rng.normal(0, 0.01, col.dim))
+        v.insert(C[0], rng.normal(0, 1.0, col.dim))
         f = fac.gps_position_factor(X[0], C[0], rng.normal(0, 1, 3), col.c_e, col.c_n,
                                     rng.normal(0, 50, 3), np.array([0.3, 0.3, 5.0]), None)
         check(f, v)
@@ -117,7 +117,7 @@ def test_colored_and_cv_jacobians(rng):
     col = ColoredNoiseModel(rec)
     phi, qd = col.transition(0.5)
     v = gtsam.Values()
-    c0, c1 = rng.normal(0, 0.01, col.dim), rng.normal(0, 0.01, col.dim)
+    c0, c1 = rng.normal(0, 1.0, col.dim), rng.normal(0, 1.0, col.dim)
     v.insert(C[0], c0)
     v.insert(C[1], c1)
     # the linear container factor's error is the Mahalanobis norm of c1 - Phi c0 under Qd
@@ -145,15 +145,21 @@ def test_heading_residual_wraps():
 def test_colored_transition_matches_model():
     rec = load_receiver("haicom-hi204e")
     col = ColoredNoiseModel(rec)
-    phi, _ = col.transition(1.0)
-    phx, _ = rec.x.discretize(1.0)
-    np.testing.assert_allclose(phi[:3, :3], phx)
+    d = col.state_scale
+    phi, qd = col.transition(1.0)
+    phx, qx = rec.x.discretize(1.0)
+    # scaled units: Phi' = D^-1 Phi D, the same dynamics
+    np.testing.assert_allclose(phi[:3, :3], phx * d[None, :3] / d[:3, None])
     np.testing.assert_allclose(phi[3:, :3], 0.0)
+    # the output is unchanged by the scaling: C' d' = C d
+    x = np.random.default_rng(0).normal(0, 1, 3) * d[:3]
+    assert col.c_e @ (x / d[:3]) == pytest.approx(rec.x.C @ x)
     # the stationary covariance is invariant under the transition: P = Phi P Phi^T + Qd
     p = col.stationary_covariance()
-    qx = rec.x.discretize(1.0)[1]
-    np.testing.assert_allclose(phx @ p[:3, :3] @ phx.T + qx, p[:3, :3], rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(np.diag(p), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(phi @ p @ phi.T + qd, p, rtol=1e-5, atol=1e-6)
     assert col.stationary_sigma_en_m()[0] == pytest.approx(2.61, abs=0.05)
+    assert np.sqrt(col.c_e @ p[:3, :3] @ col.c_e) == pytest.approx(2.61, abs=0.05)
 
 
 def test_floored_covariance_is_invertible():
