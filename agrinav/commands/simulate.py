@@ -36,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, metavar="RUN.mcap",
                    help="output MCAP file (written to a temporary name, renamed when complete)")
     p.add_argument("--duration", type=float, default=600.0, metavar="S",
-                   help="run length in seconds (default 600; at most 21600)")
+                   help="run length in seconds (default 600; from 1 to 21600)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="random seed, a non-negative integer (default 0)")
     p.add_argument("--outage", action="append", default=[], metavar="START_S:LENGTH_S",

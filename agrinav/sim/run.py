@@ -35,6 +35,7 @@ START_NS = 1_747_296_000 * 1_000_000_000  # 2025-05-15T08:00:00Z
 CRS = "EPSG:32635"
 ORIGIN_LAT_DEG = 60.2245
 ORIGIN_LON_DEG = 24.8120
+MIN_DURATION_S = 1.0
 MAX_DURATION_S = 6 * 3600.0  # memory: about 0.4 GB per simulated hour, more while writing
 SIM_METADATA = "agrinav.sim"
 
@@ -130,6 +131,8 @@ def _check_args(duration_s: float, seed: int, outages: Sequence[tuple[float, flo
     if not (isinstance(duration_s, int | float) and math.isfinite(duration_s)
             and duration_s > 0):
         raise InputError(f"duration must be a positive number of seconds, got {duration_s}")
+    if duration_s < MIN_DURATION_S:
+        raise InputError(f"duration {duration_s:g} s is too short (at least {MIN_DURATION_S:g} s)")
     if duration_s > MAX_DURATION_S:
         raise InputError(f"duration {duration_s:g} s is longer than the simulator's limit of "
                          f"{MAX_DURATION_S:g} s (6 h)")
@@ -172,7 +175,7 @@ def simulate(
 
     Args:
         scenario: a :class:`Scenario` or its name (``parallel-ii``, ``stationary``, ...).
-        duration_s: run length, s (> 0, at most 6 h).
+        duration_s: run length, s (at least 1 s, at most 6 h).
         seed: non-negative seed; the same arguments give the same run.
         outages: ``(start_s, length_s)`` windows (s from the start) without cheap GPS fixes.
         gps_rate_hz: cheap GPS (and reference) fix rate, Hz.

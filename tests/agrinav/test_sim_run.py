@@ -194,7 +194,7 @@ def test_stationary_accepts_a_heading_and_calibration_turns_around():
 def test_bad_arguments_raise_input_errors():
     with pytest.raises(InputError, match="unknown scenario"):
         simulate("ploughing", 10.0)
-    for dur in (0.0, -5.0, float("nan"), 1e9):
+    for dur in (0.0, -5.0, 0.001, float("nan"), 1e9):
         with pytest.raises(InputError, match="duration"):
             simulate("road", dur)
     with pytest.raises(InputError, match="outage"):
