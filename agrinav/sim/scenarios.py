@@ -210,11 +210,12 @@ def _road(duration_s: float, rng: np.random.Generator) -> list[Piece]:
 
 
 def _calibration(duration_s: float) -> list[Piece]:
-    """Stand ~60 s, drive a short loop turning 180 deg, stand ~60 s near the start (the
-    static mounting procedure), then two full circles (course variation for the
+    """Stand ~60 s, drive out 12 m, turn round in a bulb turn and drive back: stand ~60 s
+    on the start spot facing the other way (the static mounting procedure: the ground's
+    tilt cancels between the two stands), then two full circles (course variation for the
     magnetometer fit) and stand for the rest of the run."""
-    pieces = [stop(60.0), Piece(15.0, 0.0, 2.0), Piece(math.pi * 6.0, 1.0 / 6.0, 1.5),
-              Piece(15.0, 0.0, 2.0), stop(60.0)]
+    pieces = [stop(60.0), Piece(12.0, 0.0, 2.0), *_omega_turn(0.0, 6.0, 1.0, 1.5),
+              Piece(12.0, 0.0, 2.0), stop(60.0)]
     pieces += [Piece(2 * math.pi * 10.0, -1.0 / 10.0, 2.0) for _ in range(2)]
     pieces.append(stop(max(duration_s, 1.0) + 60.0))
     return pieces

@@ -188,7 +188,7 @@ def test_stationary_accepts_a_heading_and_calibration_turns_around():
     yaw = truth["euler_rad"][:, 2]
     assert abs(wrap_angle(yaw[first_stop + 10] - yaw[0] - np.pi)) < 0.05
     moved = np.hypot(*(truth["pos_enu_m"][first_stop, :2] - truth["pos_enu_m"][0, :2]))
-    assert moved < 15.0
+    assert moved < 1.0  # back on the start spot
 
 
 def test_bad_arguments_raise_input_errors():
