@@ -556,6 +556,7 @@ class _Scan:
     pending_chunk: bytes | None = None
     pending_at: int = 0
     pending_index: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    want: frozenset[str] | None = None  # topics to extract (None: all)
 
 
 _INDEX_ENTRY = np.dtype([("t", "<u8"), ("offset", "<u8")])
@@ -584,6 +585,9 @@ def _flush_chunk(scan: _Scan) -> None:
                 starts = (offs + 31).tolist()
                 ends = (offs + 9 + lengths.astype(np.int64)).tolist()
                 for cid in np.unique(cids).tolist():
+                    ch = scan.channels.get(cid)
+                    if scan.want is not None and ch is not None and ch[0] not in scan.want:
+                        continue
                     sel = np.flatnonzero(cids == cid).tolist()
                     scan.payloads.setdefault(cid, []).extend(
                         [data[starts[i]:ends[i]] for i in sel])
@@ -693,7 +697,7 @@ def _chunk(buf: bytes, pos: int, end: int, scan: _Scan, at: int) -> str:
     return ""
 
 
-def _scan(path: Path) -> _Scan:
+def _scan(path: Path, want: frozenset[str] | None = None) -> _Scan:
     """Read schemas, channels, raw payloads and metadata of an MCAP file; stop at the first
     unreadable record and note where."""
     try:
@@ -702,7 +706,7 @@ def _scan(path: Path) -> _Scan:
         raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if not buf.startswith(_MAGIC):
         raise FormatError(f"{path}: not an MCAP file (bad magic bytes)")
-    scan = _Scan()
+    scan = _Scan(want=want)
     note = _records(buf, len(_MAGIC), len(buf), scan, "")
     _flush_chunk(scan)
     if note:
@@ -916,8 +920,8 @@ def read_run(path: str | Path, topics: Iterable[str] | None = None) -> Run:
         raise InputError(f"{p}: no such file")
     if p.is_dir():
         raise InputError(f"{p}: is a directory, expected an MCAP run file")
-    scan = _scan(p)
-    want = set(topics) if topics is not None else None
+    want = frozenset(topics) if topics is not None else None
+    scan = _scan(p, want)
     skipped: dict[tuple[str, str], int] = {}
     by_topic: dict[str, tuple[str, list[bytes], list[int]]] = {}
     for cid, (topic, schema) in scan.channels.items():
