@@ -55,8 +55,9 @@ class EkfConfig:
         gate_gps_position, gate_gps_velocity, gate_speed, gate_heading: chi-square gate
             probabilities per measurement type (None: no gate). A measurement whose
             normalized innovation squared exceeds the chi-square quantile is rejected.
-        gps_max_consecutive_rejects: after this many GPS fixes in a row were gated out, the
-            next one is accepted without the gate (the filter, not the receiver, is lost).
+        gps_max_consecutive_rejects: after this many GPS fixes (or GPS courses, or
+            magnetometer headings) in a row were gated out, the next one is accepted without
+            the gate (the filter, not the receiver, is lost).
         output_rate_hz: rate of the batch trajectory and of streaming estimates, Hz.
         epoch_merge_s: batch mode: measurements whose times follow each other by less than
             this are processed as one epoch at the latest of their times (wheel and radar

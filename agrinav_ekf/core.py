@@ -199,6 +199,7 @@ class EkfCore:
         self.t_s = init.t_s
         self.last_gps_s = init.t_s
         self.gps_rejects = 0
+        self.heading_rejects: dict[str, int] = {}
         self.counts = UpdateCounts()
         self.q_pos = np.square(np.asarray(config.q_pos_m, dtype=float))
         self.q_vel = np.square(np.asarray(config.q_vel_mps, dtype=float))
@@ -313,7 +314,11 @@ class EkfCore:
         rows = tuple(range(z_pred.shape[0]))
         resid = innovation(np.full(z_pred.shape[0], z), z_pred, rows)
         gate = chi2_gate(self.cfg.gate_heading, len(rows))
-        self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
+        n_rej = self.heading_rejects.get(kind, 0)
+        if n_rej >= self.cfg.gps_max_consecutive_rejects:
+            gate = float("inf")  # a run of rejections: the filter's heading is what is off
+        ok = self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
+        self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
         """Wheel or radar forward speed, m/s (signed)."""
