@@ -33,6 +33,7 @@ import re
 import socket
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -382,7 +383,7 @@ class NmeaEpochDecoder:
 # ----------------------------------------------------------------------------- sources
 
 
-class Source(threading.Thread):
+class Source(threading.Thread, ABC):
     """A daemon thread that reads one source and emits messages until ``stop`` is set.
     ``finite`` sources (replay) end on their own; ``finished`` is set when they do."""
 
@@ -404,8 +405,9 @@ class Source(threading.Thread):
         finally:
             self.finished.set()
 
-    def loop(self) -> None:  # pragma: no cover - every subclass overrides
-        raise RuntimeError("Source.loop must be overridden")
+    @abstractmethod
+    def loop(self) -> None:
+        """Read until ``stop`` is set (or the input ends) and emit what was read."""
 
     def _deliver(self, msgs: list[InputMessage]) -> None:
         for m in msgs:
