@@ -418,6 +418,11 @@ class FgStreaming:
         v = self._pre_vel
         if v is not None and t - v.t_s <= 2.0 and v.speed_mps >= self.cfg.course_min_speed_mps:
             return float(wrap_angle(v.course_rad + (math.pi if reverse else 0.0)))
+        moving = v is None or t - v.t_s > 2.0 or v.speed_mps >= 0.5
+        if self._pre_speed is not None and t - self._pre_speed[0] <= 1.0:
+            moving = moving and abs(self._pre_speed[1]) >= 0.3
+        if not moving:
+            return None  # a parked receiver's wander is no direction of travel
         p = np.asarray(m.pos_enu_m, dtype=float)
         for tf, pf in self._fixes:
             if t - tf > self.cfg.init_max_displacement_age_s:

@@ -111,3 +111,9 @@ def circle_drive(duration_s: float = 120.0, seed: int = 0, speed_mps: float = 2.
 @pytest.fixture(scope="session")
 def drive_120() -> CircleDrive:
     return circle_drive(120.0, seed=1)
+
+
+@pytest.fixture(scope="session")
+def make_drive():
+    """The circle_drive factory (test modules cannot import conftest under importlib)."""
+    return circle_drive

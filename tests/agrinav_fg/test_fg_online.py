@@ -1,0 +1,203 @@
+"""The online fixed-lag smoother and the batch pass on synthetic drives with exact truth:
+accuracy, a 60 s GPS outage, GPS-only and no-speed runs, bad records, solver resets, the
+smoother window and start-up."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+import pytest
+
+from agrinav.backend import StreamSetup
+from agrinav.stream import HeadingBlock, ImuRecord, SpeedRecord, SpeedSource
+from agrinav_fg import FgBackend, FgConfig, FgStreaming
+
+
+def _errors(traj, drive):
+    truth = np.column_stack([np.interp(traj.t_s, drive.t_s, drive.origin_enu_m[:, i])
+                             for i in range(2)])
+    pos = np.hypot(*(traj.pos_enu_m[:, :2] - truth).T)
+    hd = np.interp(traj.t_s, drive.t_s, np.unwrap(drive.heading_rad))
+    head = np.abs((traj.heading_rad - hd + np.pi) % (2 * np.pi) - np.pi)
+    return pos, head
+
+
+def _gps95(drive) -> float:
+    return float(np.percentile(np.hypot(*drive.gps_error_en_m.T), 95))
+
+
+@pytest.fixture(scope="module")
+def online(drive_120):
+    return FgBackend().run(drive_120.stream)
+
+
+def test_online_beats_raw_gps_and_reports_every_keyframe(drive_120, online):
+    pos, head = _errors(online, drive_120)
+    # 2 Hz keyframes over 120 s (start-up waits for a heading from GPS displacement)
+    assert 225 <= len(online) <= 240
+    np.testing.assert_allclose(np.diff(online.t_s), 0.5, atol=1e-6)
+    assert np.percentile(pos, 95) < 0.85 * _gps95(drive_120)
+    assert np.rad2deg(np.percentile(head[10:], 95)) < 3.0
+    assert np.all(np.isfinite(online.sigma_en_m)) and np.all(online.sigma_en_m > 0)
+    assert not online.dead_reckoning.any()
+
+
+def test_batch_smoothing_improves_on_online(drive_120, online):
+    be = FgBackend(batch=True)
+    batch = be.run(drive_120.stream)
+    assert be.name == "fg-batch" and be.report.batch_iterations >= 1
+    np.testing.assert_allclose(batch.t_s, online.t_s)
+    pos_b, head_b = _errors(batch, drive_120)
+    pos_o, head_o = _errors(online, drive_120)
+    assert np.percentile(head_b[10:], 95) < np.percentile(head_o[10:], 95)
+    assert np.percentile(pos_b, 95) < np.percentile(pos_o, 95)
+    assert be.report.batch_error_after < be.report.batch_error_before
+
+
+def test_sixty_second_outage_is_bridged(make_drive):
+    d = make_drive(150.0, seed=2, outage=(45.0, 105.0))
+    tr = FgBackend().run(d.stream)
+    pos, _ = _errors(tr, d)
+    out = (tr.t_s > 46.0) & (tr.t_s < 105.0)
+    # keyframes go on at 2 Hz through the outage, flagged as dead reckoning
+    assert out.sum() >= 2 * 58 - 1
+    assert tr.dead_reckoning[(tr.t_s > 49.0) & (tr.t_s < 105.0)].all()
+    assert not tr.dead_reckoning[tr.t_s < 44.0].any()
+    # drift over the 60 s: measured 2.5-3 m at the end of the outage (IMU + speeds + NHC)
+    assert pos[out].max() < 6.0
+    assert pos[tr.t_s > 125.0].max() < 1.2 * _gps95(d)
+
+
+def test_gps_only_run_uses_constant_velocity_model(make_drive):
+    d = make_drive(120.0, seed=3, imu=False, speeds=False)
+    eng = FgStreaming(StreamSetup.of(d.stream))
+    returned = [e for r in d.stream.records() if (e := eng.push(r)) is not None]
+    # one push may complete two keyframes (no IMU between fixes): all are kept
+    assert not eng.imu_mode and len(returned) >= 115 and len(eng.estimates) > 225
+    assert eng.counts.get("keyframe intervals without IMU (constant-velocity model)", 0) == 0
+    tr = FgBackend().run(d.stream)
+    pos, head = _errors(tr, d)
+    assert np.percentile(pos, 95) < _gps95(d)
+    # heading from the velocity direction (NHC) only
+    assert np.rad2deg(np.percentile(head[20:], 95)) < 20.0
+
+
+def test_imu_and_gps_without_speeds(make_drive):
+    d = make_drive(120.0, seed=4, speeds=False)
+    tr = FgBackend().run(d.stream)
+    pos, head = _errors(tr, d)
+    assert np.percentile(pos, 95) < 0.9 * _gps95(d)
+    assert np.rad2deg(np.percentile(head[10:], 95)) < 3.0
+
+
+def test_unflagged_radar_outliers_are_downweighted(make_drive):
+    clean = make_drive(120.0, seed=5)
+    spiky = make_drive(120.0, seed=5, radar_outliers=60)
+    p_clean, _ = _errors(FgBackend().run(clean.stream), clean)
+    p_spiky, _ = _errors(FgBackend().run(spiky.stream), spiky)
+    assert np.percentile(p_spiky, 95) < np.percentile(p_clean, 95) + 0.5
+
+
+def test_bad_records_are_counted_not_fatal(drive_120):
+    eng = FgStreaming(StreamSetup.of(drive_120.stream))
+    recs = list(drive_120.stream.records())[:3000]
+    n_est = 0
+    for k, r in enumerate(recs):
+        if k == 1500:
+            eng.push(ImuRecord(r.t_s, np.array([np.nan, 0.0, 9.8]), np.zeros(3), 0.0, 0.0,
+                               np.zeros(3), 0.0))
+            eng.push(SpeedRecord(r.t_s - 5.0, 2.0, True, SpeedSource.WHEEL))
+            eng.push(SpeedRecord(r.t_s, 9.0, False, SpeedSource.RADAR))
+        n_est += eng.push(r) is not None
+    assert eng.counts["ImuRecord: non-finite values skipped"] == 1
+    assert eng.counts["time going backwards skipped"] == 1
+    assert eng.counts["radar speeds flagged as outliers skipped"] == 1
+    assert n_est > 40 and eng.latest() is not None and eng.resets == 0
+
+
+def test_solver_exception_resets_and_recovers(drive_120, monkeypatch):
+    eng = FgStreaming(StreamSetup.of(drive_120.stream))
+    recs = list(drive_120.stream.records())
+    for r in recs[:4000]:
+        eng.push(r)
+    real = type(eng._smoother)
+
+    class Failing:
+        """A smoother whose next update throws like GTSAM's IndeterminantLinearSystem."""
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def update(self, *a, **k):
+            raise RuntimeError("Indeterminant linear system detected near x42")
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+    eng._smoother = Failing(eng._smoother)
+    n_before = len(eng.estimates)
+    for r in recs[4000:8000]:
+        eng.push(r)
+    assert eng.resets == 1 and eng.counts["smoother resets"] == 1
+    assert isinstance(eng._smoother, real)
+    assert len(eng.estimates) > n_before + 30
+    t = np.array([e.t_s for e in eng.estimates])
+    assert np.all(np.diff(t) > 0)
+    last = eng.latest()
+    k = np.searchsorted(drive_120.t_s, last.t_s)
+    assert np.hypot(*(last.pos_enu_m[:2] - drive_120.origin_enu_m[k, :2])) < 8.0
+
+
+def test_window_keys_and_timestamps_stay_consistent(drive_120):
+    cfg = FgConfig(lag_s=3.0, marginalize_step_s=1.0)
+    eng = FgStreaming(StreamSetup.of(drive_120.stream), config=cfg)
+    for r in list(drive_120.stream.records())[:9000]:
+        eng.push(r)
+    est = eng._smoother.calculateEstimate()
+    stamps = eng._smoother.timestamps()
+    keys = set(est.keys())
+    assert keys == set(stamps.keys())  # every key (pose, velocity, bias, colored) stamped
+    newest = max(stamps.values())
+    assert min(stamps.values()) >= newest - cfg.lag_s - cfg.marginalize_step_s - 1e-9
+    chars = {chr(gtsam.Symbol(k).chr()) for k in keys}
+    assert chars == {"x", "v", "b", "c"}
+    assert len(keys) <= 4 * (cfg.lag_s + cfg.marginalize_step_s + 1.0) * cfg.keyframe_rate_hz
+
+
+def test_start_up_heading_from_magnetometer(make_drive):
+    d = make_drive(20.0, seed=6)
+    t = d.t_s[::10]
+    mag = HeadingBlock(t, np.interp(t, d.t_s, d.heading_rad) + 0.02, np.ones(t.size, bool))
+    s = replace(d.stream, mag_heading=mag)
+    eng = FgStreaming(StreamSetup.of(s))
+    for r in s.records():
+        eng.push(r)
+    # the second fix starts the graph (the first comes before the first heading record):
+    # no waiting for a heading from motion
+    assert eng.counts.get("GPS fixes before the heading was known (start-up) skipped", 0) <= 1
+    assert eng.estimates[0].t_s <= 1.0
+    assert abs(eng.estimates[0].heading_rad - d.heading_rad[0]) < 0.3
+
+
+def test_no_estimate_without_heading_raises(make_drive):
+    from agrinav.errors import EstimationError
+
+    d = make_drive(20.0, seed=7, speed_mps=0.0, radius_m=1e9)
+    s = replace(d.stream, gps_vel=None)
+    with pytest.raises(EstimationError, match="heading at start-up"):
+        FgBackend().run(s)
+
+
+def test_config_is_validated(make_drive):
+    from agrinav.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        FgConfig(keyframe_rate_hz=0.0)
+    with pytest.raises(ConfigError):
+        FgConfig(lag_s=0.4)
+    with pytest.raises(ConfigError):
+        FgConfig(wheel_sigma_mps=math.nan)
+    assert FgStreaming(StreamSetup.of(make_drive(5.0).stream), lag_s=4.0).cfg.lag_s == 4.0

@@ -1,0 +1,28 @@
+"""On simulated runs of every scenario the smoother's relative CEP95 (sigma 120 s, the
+comparison harness's metrics) is at least as good as the EKF's on the same run."""
+
+from __future__ import annotations
+
+import pytest
+
+sim_mod = pytest.importorskip("agrinav.sim")
+pytest.importorskip("agrinav_ekf")
+
+from agrinav.runformat import ReadReport, Run  # noqa: E402
+from compare.runner import compare_stream, prepare_stream, reference_of  # noqa: E402
+
+SCENARIOS = ("parallel-i", "parallel-ii", "around-field", "random", "road")
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_fg_relative_cep95_at_least_as_good_as_ekf(scenario):
+    sim = sim_mod.simulate(scenario, 180.0, seed=3)
+    run = Run(f"{scenario}.mcap", sim.vehicle, dict(sim.topics), sim.metadata, ReadReport())
+    stream, _ = prepare_stream(run)
+    comp = compare_stream(stream, reference_of(run, stream), ["ekf", "fg"], scenario,
+                          sigma_s=120.0)
+    failed = [r for r in comp.results if not r.ok]
+    assert not failed, failed
+    fg, ekf, gps = (comp.scores[n].relative.cep95_m for n in ("fg", "ekf", "gps"))
+    print(f"{scenario}: relative CEP95 fg {fg:.2f} m, ekf {ekf:.2f} m, gps {gps:.2f} m")
+    assert fg <= ekf
