@@ -48,6 +48,8 @@ DEFAULT_DURATION_S = 900.0
 ACCEPT_MARGIN_PP = 10.0
 """The EKF's relative improvement may fall short of the paper's by at most this, pp."""
 SMOOTHER = "fg"
+ABS_WORSE_PCT = 10.0
+"""An absolute improvement below minus this (%) is named as a cause of a shortfall."""
 
 
 def drive_seed(drive: str, k: int) -> int:
@@ -238,9 +240,10 @@ def _why(d: DriveSummary, name: str, target: float | None) -> list[str]:
         why.append(f"it does better against a short sigma ({s30.mean:.1f} % at 30 s): it "
                    f"tracks the GPS closely rather than removing its colored error")
     ab = d.abs_pct.get(name)
-    if ab and ab.n and ab.mean < 0:
-        why.append(f"its absolute CEP95 is worse than raw GPS ({ab.mean:.1f} %): a position "
-                   f"offset the filter does not remove")
+    if ab and ab.n and ab.mean < -ABS_WORSE_PCT:
+        why.append(f"its absolute 95 % circle is larger than raw GPS's ({ab.mean:.1f} %), so "
+                   f"the loss is not the relative path's choice of sigma: the estimate "
+                   f"wanders off the fixes")
     hd = d.heading_95_deg.get(name)
     if hd and hd.n and hd.mean > 5.0:
         why.append(f"its heading error is large (95 % within {hd.mean:.1f} deg), which the "
