@@ -7,8 +7,10 @@
 - ``udp://HOST:PORT``: each GGA/RMC/VTG set is one datagram to HOST:PORT (broadcast
   addresses allowed).
 
-The estimator thread hands each block to :meth:`NmeaOutputs.send`, which only queues it;
-the output thread does the socket work and records the input-to-output latency. When no
+The estimator thread hands each block to :meth:`NmeaOutputs.send`, which writes it at once
+with non-blocking sockets (no thread hand-over on the latency path) and records the
+input-to-output latency; the output thread accepts clients and drains the backlog of a
+client that could not take a block at once. When no
 estimate has been sent for ``invalid_after_s``, the thread sends a "no fix" set (GGA
 quality 0, RMC status V) once a second, so clients see the loss instead of silence.
 """
@@ -16,7 +18,6 @@ quality 0, RMC status V) once a second, so clients see the loss instead of silen
 from __future__ import annotations
 
 import contextlib
-import queue
 import re
 import select
 import socket
@@ -86,7 +87,8 @@ class NmeaOutputs(threading.Thread):
         super().__init__(name="nmea outputs", daemon=True)
         self.health = health
         self.invalid_after_s = invalid_after_s
-        self._q: queue.SimpleQueue[tuple[bytes, int, int] | None] = queue.SimpleQueue()
+        self._lock = threading.Lock()  # clients are written by the estimator and this thread
+        self._last_data = time.monotonic()
         self._servers: list[socket.socket] = []
         self._udp: list[tuple[socket.socket, tuple[str, int]]] = []
         self._clients: list[_Client] = []
@@ -127,17 +129,26 @@ class NmeaOutputs(threading.Thread):
         return [s.getsockname()[:2] for s in self._servers]
 
     def send(self, block: bytes, recv_ns: int, start_ns: int | None = None) -> None:
-        """Queue one NMEA block; ``recv_ns`` is the perf_counter_ns arrival of the input
-        that produced it, ``start_ns`` when the estimator took that input from its queue
-        (latencies are measured when the block leaves)."""
-        self._q.put((block, recv_ns, recv_ns if start_ns is None else start_ns))
+        """Send one NMEA block now, without blocking: UDP datagrams and a non-blocking
+        write to each TCP client; what a client does not take at once waits in its
+        backlog for the output thread. ``recv_ns`` is the perf_counter_ns arrival of the
+        input that produced the block, ``start_ns`` when the estimator took that input
+        (both latencies are recorded as the block leaves)."""
+        with self._lock:
+            self._write(block)
+        now_ns = time.perf_counter_ns()
+        self.health.add_latency((now_ns - recv_ns) * 1e-9,
+                                (now_ns - (recv_ns if start_ns is None else start_ns)) * 1e-9)
+        self.health.add("outputs")
+        self._last_data = time.monotonic()
 
     def stop(self) -> None:
         self._halt.set()
-        self._q.put(None)
         if self.is_alive():
             self.join(timeout=5.0)
-        self._close_all()
+        with self._lock:
+            self._pump()  # what is left in the backlogs, if the clients take it now
+            self._close_all()
 
     def _close_all(self) -> None:
         for c in self._clients:
@@ -152,29 +163,19 @@ class NmeaOutputs(threading.Thread):
         self._clients = []
 
     def run(self) -> None:
-        last_data = time.monotonic()
+        """Accept clients, drain their backlogs, notice disconnects, send "no fix" sets
+        when estimates stop."""
         last_invalid = 0.0
-        while not self._halt.is_set():
-            try:
-                item = self._q.get(timeout=0.02)
-            except queue.Empty:
-                item = ()
-            if item is None:
-                break
-            if item:
-                block, recv_ns, start_ns = item
-                self._write(block)
-                now_ns = time.perf_counter_ns()
-                self.health.add_latency((now_ns - recv_ns) * 1e-9, (now_ns - start_ns) * 1e-9)
-                self.health.add("outputs")
-                last_data = time.monotonic()
+        while not self._halt.wait(0.01):
             self._accept()
-            self._pump()
+            with self._lock:
+                self._pump()
             now = time.monotonic()
-            if now - last_data > self.invalid_after_s and now - last_invalid >= 1.0:
+            if now - self._last_data > self.invalid_after_s and now - last_invalid >= 1.0:
                 last_invalid = now
-                self._write(nmea_block(OutputFix(time.time_ns(), 0.0, 0.0, 0.0, 0.0, 0.0,
-                                                 GgaQuality.INVALID)))
+                with self._lock:
+                    self._write(nmea_block(OutputFix(time.time_ns(), 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                     GgaQuality.INVALID)))
 
     def _accept(self) -> None:
         if not self._servers:
@@ -187,10 +188,12 @@ class NmeaOutputs(threading.Thread):
                 continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._clients.append(_Client(sock, addr))
+            with self._lock:
+                self._clients.append(_Client(sock, addr))
         self.health.set(output_clients=len(self._clients))
 
     def _write(self, block: bytes) -> None:
+        """Send ``block`` everywhere (the caller holds the lock)."""
         for u, addr in self._udp:
             with contextlib.suppress(OSError):  # no listener / network down: UDP is lossy
                 u.sendto(block, addr)
@@ -199,6 +202,7 @@ class NmeaOutputs(threading.Thread):
         self._pump()
 
     def _pump(self) -> None:
+        """Write backlogs, drop dead or stuck clients (the caller holds the lock)."""
         keep = []
         for c in self._clients:
             alive = True

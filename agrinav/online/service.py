@@ -15,11 +15,11 @@ Output timing: a GGA/RMC/VTG set is sent for the first estimate at or after each
 of ``1/rate_hz`` s of estimate time, at once (not on a wall-clock timer), so the latency
 from the input that completed the estimate to the sentences leaving is only processing
 time. A back end that estimates less often than that (the smoother, at its keyframes)
-is bridged: when an input passes an output epoch with no estimate for it, the last
-estimate advanced by its velocity is sent for that epoch (for at most 1 s, then nothing
-until the next estimate; the output thread then sends "no fix" sets). The back end is made
-when its frame is known: at the first message when ``crs`` is
-given, else at the first GPS fix (the UTM zone of that fix); messages before it are held
+is bridged: when the inputs are 30 ms (data time) past an output epoch with no estimate
+for it, the last estimate advanced by its velocity is sent for that epoch (for at most
+1 s, then nothing until the next estimate; the output thread then sends "no fix" sets).
+The back end is made when its frame is known: at the first message when ``crs`` is given,
+else at the first GPS fix (the UTM zone of that fix); messages before it are held
 (up to :data:`PRESTART_MAX`) and then replayed into the estimator.
 """
 
@@ -55,6 +55,10 @@ PRESTART_MAX = 20_000  # messages held before the frame is known (200 s of 100 H
 INPUT_QUEUE_MAX = 100_000
 COURSE_MIN_SPEED_MPS = 0.2  # below this the course follows the heading, not the velocity
 MAX_EXTRAPOLATION_NS = 1_000_000_000  # advance the last estimate by at most 1 s
+# Back ends hand an epoch's estimate over with the first input after it (the EKF) or 20 ms
+# after it (the smoother's keyframes): bridge an epoch only once the inputs are this far
+# past it (data time), so that the real estimate is sent whenever there is one.
+BRIDGE_AFTER_NS = 30_000_000
 
 
 class OutputPoint(Enum):
@@ -470,10 +474,10 @@ class OnlineService:
         for e in ests:
             self._on_estimate(e, m.recv_ns)
         last = self._last_est
-        if last is not None and m.t_ns >= self._next_out_ns:
+        if last is not None and m.t_ns >= self._next_out_ns + BRIDGE_AFTER_NS:
             # An output epoch passed with no estimate for it (a back end that estimates at
             # keyframes only): send the last estimate advanced by its velocity.
-            epoch_ns = m.t_ns // self._period_ns * self._period_ns
+            epoch_ns = (m.t_ns - BRIDGE_AFTER_NS) // self._period_ns * self._period_ns
             last_ns = self._est_t_ns(last)
             if 0 < epoch_ns - last_ns <= MAX_EXTRAPOLATION_NS:
                 dt = (epoch_ns - last_ns) * 1e-9
