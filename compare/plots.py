@@ -219,6 +219,7 @@ def improvement_vs_sigma(cmp: Comparison) -> bytes | None:
     ax.set_xscale("log")
     ax.set_xticks(list(m.SIGMA_SWEEP_S))
     ax.set_xticklabels([f"{s:g}" for s in m.SIGMA_SWEEP_S])
+    ax.minorticks_off()  # log-axis minor labels would crowd the four sigmas
     ax.set_xlabel("relative-path sigma (s)")
     ax.set_ylabel("relative improvement (%)")
     ax.set_title("relative improvement vs sigma")

@@ -427,6 +427,7 @@ def _sigma_figure(res: SuiteResult) -> bytes | None:
         ax.set_xscale("log")
         ax.set_xticks(list(m.SIGMA_SWEEP_S))
         ax.set_xticklabels([f"{s:g}" for s in m.SIGMA_SWEEP_S])
+        ax.minorticks_off()  # log-axis minor labels would crowd the four sigmas
         ax.set_title(d.drive, fontsize=10)
         ax.set_xlabel("sigma (s)", fontsize=8)
         ax.set_ylabel("rel. improvement (%)", fontsize=8)
