@@ -9,11 +9,14 @@ Keyframes are created at GPS epochs and on a fixed schedule between them (FgConf
 - ``c_k`` the receiver's colored-noise states, East and North stacked (when enabled).
 
 Factors: CombinedImuFactor between keyframes (or a constant-velocity model when there is no
-IMU or it went silent), the colored-noise transition, a roll/pitch attitude factor, the
-non-holonomic constraint, interval-averaged wheel and radar speeds, GPS position with the
-antenna lever arm, GPS velocity and course at ``t - delay`` (interpolated between the
-bracketing keyframes), and the magnetometer heading. Robust (Huber) noise on GPS position,
-speeds and magnetometer.
+IMU or it went silent), the colored-noise transition (exact Phi, Qd; a linear container
+factor), a roll/pitch attitude factor, one body-velocity factor per keyframe holding the
+non-holonomic constraint and the wheel and radar speeds (each a line fitted to the samples
+since the last keyframe, read at the keyframe; sigma grows with speed for slip and scale
+errors), GPS position with the antenna lever arm, GPS velocity and course at ``t - delay``
+(interpolated between the bracketing keyframes; sigma grows with the turn rate times the
+delay's uncertainty), and the magnetometer heading. Robust (Huber) noise on GPS position,
+velocity and course, speeds and magnetometer.
 
 The smoother is GTSAM's ``IncrementalFixedLagSmoother``: every new key is given its
 keyframe's timestamp, so keys leave the window together with the factors that hold them.
