@@ -22,7 +22,6 @@ import numpy as np
 from agrinav.atomic import write_bytes_atomic
 from agrinav.errors import InputError
 from agrinav.runformat import RunWriter
-from agrinav.trajectory import Trajectory
 from compare.runner import Comparison
 
 IMPROVEMENT_FIELDS = ("abs_improvement_pct", "rel_improvement_pct")
@@ -261,25 +260,12 @@ def render_html(cmp: Comparison, figures: list[tuple[str, bytes]]) -> str:
 # --------------------------------------------------------------- trajectory files
 
 
-def _estimate_messages(traj: Trajectory) -> list[tuple[int, str, bytes]]:
-    """(t_ns, topic, JSON) of one trajectory's ``/estimate/<name>/fix`` and ``/state``
-    messages, encoded by :mod:`agrinav.trajectory_io` (the one estimate encoder)."""
-    from agrinav import trajectory_io as tio
-
-    t_ns = tio._t_ns(traj)
-    fixes = tio._fix_payloads(traj, t_ns, tio._geo(np.asarray(traj.pos_enu_m), traj.crs))
-    states = tio._state_payloads(traj, t_ns)
-    fix_topic, state_topic = f"/estimate/{traj.name}/fix", f"/estimate/{traj.name}/state"
-    out = []
-    for tn, fb, sb in zip(t_ns.tolist(), fixes, states, strict=True):
-        out += [(tn, fix_topic, fb), (tn, state_topic, sb)]
-    return out
-
-
 def write_estimates_mcap(cmp: Comparison, path: Path) -> Path | None:
     """All successful estimates in one MCAP (``/estimate/<name>/fix`` and ``/state``), in
     time order; None when no back end produced anything."""
-    streams = [_estimate_messages(r.trajectory) for r in cmp.results
+    from agrinav.trajectory_io import estimate_messages
+
+    streams = [estimate_messages(r.trajectory) for r in cmp.results
                if r.ok and r.trajectory is not None
                and np.all(np.isfinite(r.trajectory.pos_enu_m))]
     if not streams:

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from agrinav.atomic import write_text_atomic
 from agrinav.calibration.magnetometer import (
     DEFAULT_INCLINATION_RAD,
     MagFit,
@@ -208,15 +207,5 @@ def write_calibration(path: str | Path, calibration: Calibration, merge: bool = 
     if merge and p.exists():
         out = merge_calibrations(load_calibration(p), calibration) or calibration
     text = json.dumps(out.to_dict(), indent=2, allow_nan=True) + "\n"
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")
-    except OSError as exc:
-        raise InputError(f"{p}: cannot write ({exc.strerror or exc})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise InputError(f"{p}: cannot write ({exc.strerror or exc})") from None
+    write_text_atomic(p, text)
     return out

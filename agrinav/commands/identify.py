@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from agrinav.atomic import write_text_atomic
 from agrinav.console import EXIT_OK, summary, warn
 from agrinav.errors import InputError
 from agrinav.identify import DEFAULT_MAX_GAP_S, DEFAULT_ORDER, Identification, identify_receiver
@@ -135,13 +134,7 @@ def write_receiver(path: str | Path, obj: dict) -> None:
     """Write a receiver model JSON atomically (temporary name, then rename)."""
     p = Path(path)
     text = json.dumps(obj, indent=2) + "\n"
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except OSError as exc:
-        raise InputError(f"{p}: cannot write ({exc.strerror or exc})") from None
+    write_text_atomic(p, text)
 
 
 def _identify(args: argparse.Namespace) -> int:
