@@ -2,7 +2,7 @@
 
 - ``tcp://[HOST]:PORT``: a server listening on HOST (127.0.0.1 unless told otherwise;
   ``0.0.0.0`` opens it to the network). Every connected client gets every sentence. A
-  client that stops reading is dropped once 256 kB are waiting for it, so one stuck
+  client that stops reading is dropped once 32 kB are waiting for it, so one stuck
   client never holds up the others or the estimator.
 - ``udp://HOST:PORT``: each GGA/RMC/VTG set is one datagram to HOST:PORT (broadcast
   addresses allowed).
@@ -30,7 +30,9 @@ from agrinav.errors import InputError
 from agrinav.online.health import Health
 from agrinav.online.nmea_out import GgaQuality, OutputFix, nmea_block
 
-CLIENT_BACKLOG_BYTES = 256 * 1024
+# A client may fall this far behind (our backlog, plus as much in the kernel's send buffer)
+# before it is dropped: about 15 s of 10 Hz NMEA, so nobody steers on minutes-old positions.
+CLIENT_BACKLOG_BYTES = 32 * 1024
 
 
 class OutputKind(Enum):
@@ -93,7 +95,6 @@ class NmeaOutputs(threading.Thread):
         self._udp: list[tuple[socket.socket, tuple[str, int]]] = []
         self._clients: list[_Client] = []
         self._halt = threading.Event()
-        self.sent_blocks = 0
         try:
             for s in specs:
                 if s.kind is OutputKind.TCP:
@@ -188,6 +189,7 @@ class NmeaOutputs(threading.Thread):
                 continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, CLIENT_BACKLOG_BYTES)
             with self._lock:
                 self._clients.append(_Client(sock, addr))
         self.health.set(output_clients=len(self._clients))

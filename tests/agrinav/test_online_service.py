@@ -268,3 +268,47 @@ def test_sparse_estimates_are_bridged_at_the_output_rate_for_at_most_a_second(tm
     by_t = dict(zip(t_s, sent, strict=True))
     e10, e13 = by_t[1.0][1], by_t[1.3][1]
     np.testing.assert_allclose(e13.pos_enu_m - e10.pos_enu_m, [0.6, 0.0, 0.0], atol=1e-9)
+
+
+N_BLOCKS = 3_000
+
+
+def test_a_client_that_stops_reading_is_dropped_and_never_blocks_the_sender():
+    from agrinav.online.health import Health
+    from agrinav.online.outputs import NmeaOutputs
+
+    h = Health()
+    out = NmeaOutputs([parse_output("tcp://127.0.0.1:0")], h)
+    out.start()
+    try:
+        stuck = socket.socket()
+        stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # before connecting
+        stuck.connect(out.tcp_addresses[0])
+        reader = socket.create_connection(out.tcp_addresses[0], timeout=5)
+        deadline = time.monotonic() + 5
+        while h.snapshot().output_clients < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert h.snapshot().output_clients == 2
+        block = b"$GPGGA," + b"1" * 200 + b"*00\r\n"
+        got = 0
+        reader.setblocking(False)
+        for _ in range(N_BLOCKS):  # 640 kB: the stuck client's buffers fill, the sender goes on
+            out.send(block, time.perf_counter_ns())
+            try:
+                got += len(reader.recv(1 << 20))
+            except BlockingIOError:
+                pass
+        deadline = time.monotonic() + 5
+        while h.snapshot().output_clients != 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert h.snapshot().output_clients == 1  # the stuck one was dropped
+        reader.setblocking(True)
+        reader.settimeout(2)
+        while got < N_BLOCKS * len(block):
+            got += len(reader.recv(1 << 20))
+        assert got == N_BLOCKS * len(block)  # the reading client got everything
+        assert h.snapshot().outputs == N_BLOCKS
+    finally:
+        out.stop()
+        stuck.close()
+        reader.close()
