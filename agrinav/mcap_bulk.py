@@ -32,6 +32,7 @@ def write_mcap_bulk(
     payloads: Sequence[bytes],
     chunk_size: int = 1 << 20,
     library: str = "agrinav",
+    message_indexes: bool = False,
 ) -> None:
     """Write a complete MCAP file to ``fh``.
 
@@ -44,6 +45,8 @@ def write_mcap_bulk(
         log_times_ns: (N,) log (= publish) time of each message, ns.
         payloads: N message bodies.
         chunk_size: uncompressed bytes per chunk (approximate), bytes.
+        message_indexes: also write per-chunk message indexes (16 bytes per message,
+            about 30% of a run's size; readers find messages by walking chunks without them).
     """
     import zstandard
     from mcap.data_stream import RecordBuilder
@@ -121,6 +124,9 @@ def write_mcap_bulk(
         index_offsets = {}
         for cid in np.unique(c_ids).tolist():
             sel = c_ids == cid
+            counts[cid] = counts.get(cid, 0) + int(sel.sum())
+            if not message_indexes:
+                continue
             entries = np.empty(int(sel.sum()), dtype=_INDEX_ENTRY)
             entries["t"] = c_t[sel]
             entries["offset"] = offsets[sel]
@@ -129,7 +135,6 @@ def write_mcap_bulk(
             out.extend(struct.pack("<BQHI", int(Opcode.MESSAGE_INDEX), 6 + len(raw), cid,
                                    len(raw)))
             out.extend(raw)
-            counts[cid] = counts.get(cid, 0) + entries.size
         chunk_indexes.append(ChunkIndex(
             message_start_time=chunk.message_start_time,
             message_end_time=chunk.message_end_time,

@@ -560,6 +560,23 @@ class _Scan:
 
 
 _INDEX_ENTRY = np.dtype([("t", "<u8"), ("offset", "<u8")])
+_PAYLOAD_HEAD = np.frombuffer(b'{"t_ns":', dtype=np.uint8)
+
+
+def _message_starts(u8: np.ndarray) -> np.ndarray:
+    """Candidate message-record offsets in a chunk without message indexes.
+
+    Every run-format payload starts with ``{"t_ns":`` 31 bytes after its record's start;
+    the caller accepts the candidates only if the records they imply tile the chunk
+    exactly, so a false match falls back to walking the records one by one.
+    """
+    n = u8.size - _PAYLOAD_HEAD.size + 1
+    if n <= 31:
+        return np.zeros(0, dtype=np.int64)
+    hit = u8[:n] == _PAYLOAD_HEAD[0]
+    for k in range(1, _PAYLOAD_HEAD.size):
+        hit &= u8[k:n + k] == _PAYLOAD_HEAD[k]
+    return np.flatnonzero(hit).astype(np.int64) - 31
 
 
 def _flush_chunk(scan: _Scan) -> None:
@@ -569,30 +586,35 @@ def _flush_chunk(scan: _Scan) -> None:
     scan.pending_chunk, scan.pending_index = None, []
     if data is None:
         return
+    offs = cids = times = None
+    u8 = np.frombuffer(data, dtype=np.uint8)
     if index:
         cids = np.concatenate([np.full(e.size, c, dtype=np.int64) for c, e in index])
         entries = np.concatenate([e for _, e in index])
         order = np.argsort(entries["offset"], kind="stable")
         offs = entries["offset"][order].astype(np.int64)
-        cids = cids[order]
-        u8 = np.frombuffer(data, dtype=np.uint8)
-        if offs.size and offs[-1] + 31 <= u8.size and np.all(u8[offs] == 0x05):
-            lengths = u8[offs[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0]
-            chans = u8[offs[:, None] + np.arange(9, 11)].copy().view("<u2")[:, 0]
-            if int(np.sum(lengths.astype(np.int64) + 9)) == u8.size and np.array_equal(
-                    chans, cids):
-                times = entries["t"][order].astype(np.int64)
-                starts = (offs + 31).tolist()
-                ends = (offs + 9 + lengths.astype(np.int64)).tolist()
-                for cid in np.unique(cids).tolist():
-                    ch = scan.channels.get(cid)
-                    if scan.want is not None and ch is not None and ch[0] not in scan.want:
-                        continue
-                    sel = np.flatnonzero(cids == cid).tolist()
-                    scan.payloads.setdefault(cid, []).extend(
-                        [data[starts[i]:ends[i]] for i in sel])
-                    scan.log_times.setdefault(cid, []).extend(times[sel].tolist())
-                return
+        cids, times = cids[order], entries["t"][order].astype(np.int64)
+    else:
+        offs = _message_starts(u8)
+    if offs is not None and offs.size and offs[-1] + 31 <= u8.size and np.all(u8[offs] == 0x05):
+        lengths = u8[offs[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0].astype(np.int64)
+        chans = u8[offs[:, None] + np.arange(9, 11)].copy().view("<u2")[:, 0].astype(np.int64)
+        ends = offs + 9 + lengths
+        # The records must tile the chunk exactly, one after the other.
+        if offs[0] == 0 and ends[-1] == u8.size and np.array_equal(ends[:-1], offs[1:]) and (
+                cids is None or np.array_equal(chans, cids)):
+            if times is None:
+                times = u8[offs[:, None] + np.arange(15, 23)].copy().view("<u8")[:, 0]
+                times = times.astype(np.int64)
+            starts, ends_l = (offs + 31).tolist(), ends.tolist()
+            for cid in np.unique(chans).tolist():
+                ch = scan.channels.get(cid)
+                if scan.want is not None and ch is not None and ch[0] not in scan.want:
+                    continue
+                sel = np.flatnonzero(chans == cid).tolist()
+                scan.payloads.setdefault(cid, []).extend([data[starts[i]:ends_l[i]] for i in sel])
+                scan.log_times.setdefault(cid, []).extend(times[sel].tolist())
+            return
     note = _records(data, 0, len(data), scan, " inside a chunk")
     if note:
         scan.broken = scan.broken or f"chunk at byte {at} holds a {note}; kept what preceded it"
