@@ -12,6 +12,14 @@ Measurement noise (paper Table II): GPS position ``(HDOP * 1 m)^2`` per horizont
 axis; GPS course (2 deg)^2, magnetometer (7 deg)^2, the same for eq. (15)'s course rows.
 A GPS value that is not fresh (``age_s`` > 0) has its sigma multiplied by
 ``1 + stale_sigma_growth_per_s * age_s``.
+
+Wheel slip (the paper is silent on it): a wheel-based speed over-reads by the slip, a few
+percent in the field and slowly varying, which is a bias and not the white noise Table II's
+0.25 m/s describes; trusted as white noise it drags the velocity (and so the position) off
+by the slip. The filter therefore keeps a running ratio radar / wheel (the radar sees the
+ground, not the wheels) and scales each wheel reading by it before the update. Until that
+ratio is known (no radar yet, or none at all) the wheel sigma gets a slip term
+proportional to speed: ``sqrt(r_wheel^2 + (wheel_slip_sigma * v)^2)``.
 """
 
 from __future__ import annotations
@@ -36,6 +44,12 @@ class EkfConfig:
         r_radar_mps: Table II radar velocity sigma per axis, m/s.
         r_wheel_mps: Table II wheel velocity sigma per axis, m/s.
         r_gps_course_deg: Table II GPS course sigma, deg.
+        wheel_slip_tau_s: time constant of the running radar/wheel ratio that corrects the
+            wheel speed's slip, s.
+        wheel_slip_min_speed_mps: the ratio is updated only when both speeds exceed this
+            (and have the same sign), m/s.
+        wheel_slip_sigma: slip uncertainty (fraction of speed) added to the wheel sigma
+            while the slip is not known from the radar.
         r_mag_deg: Table II magnetometer heading sigma, deg.
         course_speed_sigma_mps: extra course noise at low speed: the course sigma becomes
             ``sqrt(r^2 + (course_speed_sigma_mps / speed)^2)`` rad (speed noise over speed).
@@ -84,6 +98,9 @@ class EkfConfig:
     r_radar_mps: float = 0.5
     r_wheel_mps: float = 0.25
     r_gps_course_deg: float = 2.0
+    wheel_slip_tau_s: float = 20.0
+    wheel_slip_min_speed_mps: float = 1.0
+    wheel_slip_sigma: float = 0.08
     r_mag_deg: float = 7.0
     course_speed_sigma_mps: float = 0.1
     default_hdop: float = 1.5

@@ -210,10 +210,11 @@ class EkfCore:
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
         self.r_wheel = np.eye(3) * c.r_wheel_mps**2
         self.r_radar = np.eye(3) * c.r_radar_mps**2
-        iw, ir = 1.0 / c.r_wheel_mps**2, 1.0 / c.r_radar_mps**2
-        self.fuse_w = (iw / (iw + ir), ir / (iw + ir))
         self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
-        self.var_fused = 1.0 / (iw + ir)
+        # wheel slip: running radar/wheel ratio (None until a pair has been seen)
+        self.wheel_scale: float | None = None
+        self._slip_t_s = -math.inf
+        self._last_wheel_mps: float | None = None
         self.gate_pos = chi2_gate(c.gate_gps_position, 3)
         self.gate_vel = chi2_gate(c.gate_gps_velocity, 2)
         self.gate_speed = chi2_gate(c.gate_speed, 3)
@@ -320,21 +321,55 @@ class EkfCore:
         ok = self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
         self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
+    def _observe_slip(self, wheel_mps: float | None, radar_mps: float) -> None:
+        """Update the running radar/wheel ratio with one radar reading and the latest wheel
+        reading (both raw, m/s); only at speed and with the same sign."""
+        cfg = self.cfg
+        lo = cfg.wheel_slip_min_speed_mps
+        if wheel_mps is None or not (abs(wheel_mps) > lo and abs(radar_mps) > lo
+                                     and wheel_mps * radar_mps > 0):
+            return
+        ratio = radar_mps / wheel_mps
+        if self.wheel_scale is None:
+            self.wheel_scale = ratio
+        else:
+            dt = self.t_s - self._slip_t_s
+            a = 1.0 - math.exp(-dt / cfg.wheel_slip_tau_s) if cfg.wheel_slip_tau_s > 0 else 1.0
+            self.wheel_scale += a * (ratio - self.wheel_scale)
+        self._slip_t_s = self.t_s
+
+    def _wheel_corrected(self, wheel_mps: float) -> tuple[float, float]:
+        """(slip-corrected wheel speed m/s, its variance m^2/s^2): scaled by the radar ratio
+        once known, else the raw reading with the slip term added to the variance."""
+        self._last_wheel_mps = wheel_mps
+        if self.wheel_scale is not None:
+            return wheel_mps * self.wheel_scale, self.var_wheel
+        slip = self.cfg.wheel_slip_sigma * wheel_mps
+        return wheel_mps, self.var_wheel + slip * slip
+
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
-        """Wheel or radar forward speed, m/s (signed)."""
+        """Wheel or radar forward speed, m/s (signed); a wheel reading is slip-corrected
+        (:meth:`_wheel_corrected`), a radar reading that passes the gate updates the slip
+        ratio after its use."""
         z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
         z = _SPEED_Z.copy()
-        z[0] = speed_mps
         if radar:
-            self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed)
+            z[0] = speed_mps
+            if self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed):
+                self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
         else:
-            self._apply("wheel", z - z_pred, h, self.r_wheel, self.gate_speed)
+            z[0], var = self._wheel_corrected(speed_mps)
+            self._apply("wheel", z - z_pred, h, np.eye(3) * var, self.gate_speed)
 
     def speeds(self, wheel_mps: float, radar_mps: float, roll_rad: float, pitch_rad: float
                ) -> None:
         """Wheel and radar speeds of the same instant, m/s. Each is gated on its own; the
         two that pass are fused by inverse-variance weight into one 3-row update, which is
-        exactly the joint update (same H, diagonal R) at a third of the cost."""
+        exactly the joint update (same H, diagonal R) at a third of the cost. The wheel is
+        slip-corrected with the ratio known before this pair (as the streaming path, which
+        sees the wheel first); the pair then updates the ratio."""
+        raw_wheel = wheel_mps
+        wheel_mps, vw = self._wheel_corrected(wheel_mps)
         z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
         pht = self.p @ h.T
         hph = h @ pht
@@ -342,7 +377,7 @@ class EkfCore:
         rw = [wheel_mps - zp[0], -zp[1], -zp[2]]
         rr = [radar_mps - zp[0], -zp[1], -zp[2]]
         m = hph.tolist()
-        vw, vr = self.var_wheel, self.var_radar
+        vr = self.var_radar
         sw = [[m[0][0] + vw, m[0][1], m[0][2]], [m[1][0], m[1][1] + vw, m[1][2]],
               [m[2][0], m[2][1], m[2][2] + vw]]
         sr = [[m[0][0] + vr, m[0][1], m[0][2]], [m[1][0], m[1][1] + vr, m[1][2]],
@@ -351,9 +386,10 @@ class EkfCore:
         ok_r = nis3(sr, rr) <= self.gate_speed
         if ok_w or ok_r:
             if ok_w and ok_r:
-                fw, fr = self.fuse_w
+                iw, ir = 1.0 / vw, 1.0 / vr
+                fw, fr = iw / (iw + ir), ir / (iw + ir)
                 resid = [fw * rw[i] + fr * rr[i] for i in range(3)]
-                var = self.var_fused
+                var = 1.0 / (iw + ir)
                 sv = [[m[0][0] + var, m[0][1], m[0][2]], [m[1][0], m[1][1] + var, m[1][2]],
                       [m[2][0], m[2][1], m[2][2] + var]]
             elif ok_w:
@@ -363,6 +399,8 @@ class EkfCore:
             self.x, self.p = joseph_known_gain(self.x, self.p, np.array(resid), h, pht,
                                                np.array(inv3(sv)), var)
             self._after_update()
+        if ok_r:
+            self._observe_slip(raw_wheel, radar_mps)
         acc, rej = self.counts.accepted, self.counts.rejected
         t = acc if ok_w else rej
         t["wheel"] = t.get("wheel", 0) + 1
