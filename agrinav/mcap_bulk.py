@@ -25,7 +25,7 @@ _INDEX_ENTRY = np.dtype([("t", "<u8"), ("offset", "<u8")])
 def write_mcap_bulk(
     fh: BinaryIO,
     schemas: Sequence[tuple[int, str, str, bytes]],
-    channels: Sequence[tuple[int, int, str, str]],
+    channels: Sequence[tuple[int, int, str, str, Mapping[str, str]]],
     metadata: Mapping[str, Mapping[str, str]],
     channel_ids: np.ndarray,
     log_times_ns: np.ndarray,
@@ -39,7 +39,7 @@ def write_mcap_bulk(
     Args:
         fh: binary stream, positioned at the start.
         schemas: (id, name, encoding, data) per schema.
-        channels: (id, schema id, topic, message encoding) per channel.
+        channels: (id, schema id, topic, message encoding, metadata) per channel.
         metadata: metadata records by name.
         channel_ids: (N,) channel of each message, in file order.
         log_times_ns: (N,) log (= publish) time of each message, ns.
@@ -81,8 +81,8 @@ def write_mcap_bulk(
         off, length = emit(lambda rb, n=name, r=rec: Metadata(name=n, metadata=dict(r)).write(rb))
         meta_index.append(MetadataIndex(offset=off, length=length, name=name))
     schema_recs = [Schema(id=i, name=n, encoding=e, data=d) for i, n, e, d in schemas]
-    channel_recs = [Channel(id=i, schema_id=s, topic=t, message_encoding=e, metadata={})
-                    for i, s, t, e in channels]
+    channel_recs = [Channel(id=i, schema_id=s, topic=t, message_encoding=e, metadata=dict(m))
+                    for i, s, t, e, m in channels]
     for r in [*schema_recs, *channel_recs]:
         emit(r.write)
 

@@ -378,6 +378,22 @@ def field_decimals(name: str) -> int:
     return 6
 
 
+DECIMALS_METADATA = "agrinav.fixed_decimals"
+
+
+def _decimals_metadata(cols: Columns) -> dict[str, str]:
+    """Channel metadata declaring that every number of every field is written with exactly
+    this many decimals (what :func:`_column_rows` does), so the reader may parse them as
+    scaled integers; empty when a field is a string."""
+    spec, _ = _fields_of(schema_for_topic(cols.topic))
+    if any(spec[k] == "string" for k in cols.data):
+        return {}
+    dec = {"t_ns": 0}
+    for k in cols.data:
+        dec[k] = 0 if spec[k] == "integer" else field_decimals(k)
+    return {DECIMALS_METADATA: json.dumps(dec)}
+
+
 def _column_rows(cols: Columns) -> list[bytes]:
     """Encode every row of ``cols`` as JSON with fixed decimals per field; an optional
     field that is NaN in a row is left out of that row."""
@@ -523,8 +539,8 @@ def write_run(
     schema_names = list(dict.fromkeys(schema_for_topic(c.topic) for c in cols))
     schemas = [(i + 1, name, "jsonschema", json.dumps(json_schema(name)).encode())
                for i, name in enumerate(schema_names)]
-    channels = [(i + 1, schema_names.index(schema_for_topic(c.topic)) + 1, c.topic, "json")
-                for i, c in enumerate(cols)]
+    channels = [(i + 1, schema_names.index(schema_for_topic(c.topic)) + 1, c.topic, "json",
+                 _decimals_metadata(c)) for i, c in enumerate(cols)]
     # Merge topics in time order (each is sorted); ties keep the order topics were given.
     t_all = np.concatenate([c.t_ns for c in cols]) if cols else np.zeros(0, np.int64)
     cid_all = np.concatenate([np.full(len(c), i + 1) for i, c in enumerate(cols)]) if cols \
@@ -557,6 +573,7 @@ class _Scan:
     pending_at: int = 0
     pending_index: list[tuple[int, np.ndarray]] = field(default_factory=list)
     want: frozenset[str] | None = None  # topics to extract (None: all)
+    channel_meta: dict[int, dict[str, str]] = field(default_factory=dict)
 
 
 _INDEX_ENTRY = np.dtype([("t", "<u8"), ("offset", "<u8")])
@@ -620,6 +637,18 @@ def _flush_chunk(scan: _Scan) -> None:
         scan.broken = scan.broken or f"chunk at byte {at} holds a {note}; kept what preceded it"
 
 
+def _string_map(buf: bytes, pos: int) -> dict[str, str]:
+    """An MCAP string->string map at ``pos`` (u32 byte length, then key/value strings)."""
+    nbytes = int.from_bytes(buf[pos:pos + 4], "little")
+    q, stop = pos + 4, pos + 4 + nbytes
+    rec: dict[str, str] = {}
+    while q < stop:
+        k, q = _prefixed_str(buf, q)
+        v, q = _prefixed_str(buf, q)
+        rec[k] = v
+    return rec
+
+
 def _prefixed_str(buf: bytes, pos: int) -> tuple[str, int]:
     n = int.from_bytes(buf[pos:pos + 4], "little")
     return buf[pos + 4:pos + 4 + n].decode("utf-8", "replace"), pos + 4 + n
@@ -667,23 +696,17 @@ def _records(buf: bytes, pos: int, end: int, scan: _Scan, where: str) -> str:
             elif op == 0x04:  # channel
                 cid = int.from_bytes(buf[body:body + 2], "little")
                 sid = int.from_bytes(buf[body + 2:body + 4], "little")
-                topic, _ = _prefixed_str(buf, body + 4)
+                topic, q = _prefixed_str(buf, body + 4)
                 scan.channels[cid] = (topic, scan.schemas.get(sid, ""))
+                _, q = _prefixed_str(buf, q)  # message encoding
+                scan.channel_meta[cid] = _string_map(buf, q)
             elif op == 0x06:  # chunk
                 note = _chunk(buf, body, body + length, scan, pos)
                 if note:
                     scan.broken = scan.broken or f"chunk at byte {pos} {note}; skipped it"
             elif op == 0x0C:  # metadata
                 name, q = _prefixed_str(buf, body)
-                nbytes = int.from_bytes(buf[q:q + 4], "little")
-                q += 4
-                stop = q + nbytes
-                rec: dict[str, str] = {}
-                while q < stop:
-                    k, q = _prefixed_str(buf, q)
-                    v, q = _prefixed_str(buf, q)
-                    rec[k] = v
-                scan.metadata[name] = rec
+                scan.metadata[name] = _string_map(buf, q)
             elif op == 0x02:  # footer: the data section is over
                 return ""
         except (struct.error, IndexError, ValueError):
@@ -758,11 +781,15 @@ _NON_NUMERIC_TO_SPACE = bytes(c if c in b"0123456789.+-" else 32 for c in range(
 _KEY_DIGITS = re.compile(r"[0-9.+-]+")
 
 
-def _fast_numeric(blobs: list[bytes], spec: FieldSpec) -> dict[str, np.ndarray] | None:
+def _fast_numeric(blobs: list[bytes], spec: FieldSpec,
+                  decimals: Mapping[str, int] | None = None) -> dict[str, np.ndarray] | None:
     """Decode messages that all share one layout of numeric fields in one C pass.
 
-    Returns None when the messages differ in layout or hold anything but numbers, and the
-    caller falls back to the JSON parser.
+    With ``decimals`` (the writer's declaration that each field is written with exactly
+    that many decimals) the numbers are parsed as integers with the point removed and
+    scaled, about four times faster than parsing floats; the division is correctly rounded,
+    so the values equal a float parse of the text. Returns None when the messages differ in
+    layout or hold anything but numbers, and the caller falls back to the JSON parser.
     """
     first = json.loads(blobs[0])
     if not isinstance(first, dict):
@@ -790,19 +817,29 @@ def _fast_numeric(blobs: list[bytes], spec: FieldSpec) -> dict[str, np.ndarray] 
         width += len(_KEY_DIGITS.findall(k))
         picks.append((k, width, w))
         width += max(w, 1)
+    as_int = decimals is not None and all(k in decimals for k, _ in layout)
+    text = joined.translate(_NON_NUMERIC_TO_SPACE, b"." if as_int else b"")
     try:
         import warnings
 
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            flat = np.fromstring(joined.translate(_NON_NUMERIC_TO_SPACE), sep=" ")  # noqa: NPY201
-    except (ValueError, DeprecationWarning):
+            flat = np.fromstring(text, dtype=np.int64 if as_int else np.float64,  # noqa: NPY201
+                                 sep=" ")
+    except (ValueError, DeprecationWarning, OverflowError):
         return None
     if flat.size != width * len(blobs):
         return None
     table = flat.reshape(len(blobs), width)
-    return {k: (table[:, c].copy() if w == 0 else table[:, c:c + w].copy())
-            for k, c, w in picks}
+    out = {}
+    for k, c, w in picks:
+        col = table[:, c] if w == 0 else table[:, c:c + w]
+        if as_int:
+            d = int(decimals[k])  # type: ignore[index]
+            out[k] = col / 10.0 ** d if d else col.astype(np.float64)
+        else:
+            out[k] = col.copy()
+    return out
 
 
 def _slow_columns(topic: str, schema: str, blobs: list[bytes], spec: FieldSpec,
@@ -848,7 +885,8 @@ def _slow_columns(topic: str, schema: str, blobs: list[bytes], spec: FieldSpec,
 
 
 def _decode_topic(topic: str, schema: str, blobs: list[bytes], log_times: list[int],
-                  skipped: dict[tuple[str, str], int]) -> Columns:
+                  skipped: dict[tuple[str, str], int],
+                  decimals: Mapping[str, int] | None = None) -> Columns:
     """Decode JSON payloads of one topic into columns, skipping and counting bad ones.
 
     ``t_ns`` comes from the record's log time, which the format makes equal to the
@@ -862,7 +900,7 @@ def _decode_topic(topic: str, schema: str, blobs: list[bytes], log_times: list[i
     fast = None
     if blobs and schema != FOXGLOVE_LOCATION_FIX:
         try:
-            fast = _fast_numeric(blobs, spec)
+            fast = _fast_numeric(blobs, spec, decimals)
         except (json.JSONDecodeError, UnicodeDecodeError):
             fast = None
     if fast is not None:
@@ -918,6 +956,20 @@ def _decode_topic(topic: str, schema: str, blobs: list[bytes], log_times: list[i
     return Columns(topic, t[idx], {k: v[idx] for k, v in data.items()})
 
 
+def _declared_decimals(declared: set[str]) -> dict[str, int] | None:
+    """The decimals all channels of a topic declare, or None (none, or they disagree)."""
+    if len(declared) != 1:
+        return None
+    text = next(iter(declared))
+    if not text:
+        return None
+    try:
+        dec = json.loads(text)
+        return {str(k): int(v) for k, v in dec.items() if 0 <= int(v) <= 15}
+    except (json.JSONDecodeError, TypeError, ValueError, AttributeError):
+        return None
+
+
 def _to_float(v: Any) -> float:
     try:
         f = float(v)
@@ -946,13 +998,16 @@ def read_run(path: str | Path, topics: Iterable[str] | None = None) -> Run:
     scan = _scan(p, want)
     skipped: dict[tuple[str, str], int] = {}
     by_topic: dict[str, tuple[str, list[bytes], list[int]]] = {}
+    decimals: dict[str, set[str]] = {}
     for cid, (topic, schema) in scan.channels.items():
         if want is not None and topic not in want:
             continue
         entry = by_topic.setdefault(topic, (schema, [], []))
         entry[1].extend(scan.payloads.get(cid, []))
         entry[2].extend(scan.log_times.get(cid, []))
-    out = {t: _decode_topic(t, sch, blobs, lts, skipped)
+        decimals.setdefault(topic, set()).add(
+            scan.channel_meta.get(cid, {}).get(DECIMALS_METADATA, ""))
+    out = {t: _decode_topic(t, sch, blobs, lts, skipped, _declared_decimals(decimals[t]))
            for t, (sch, blobs, lts) in by_topic.items()}
     metadata = scan.metadata
     vehicle = VehicleConfig()
