@@ -244,3 +244,22 @@ def test_write_is_atomic_an_exception_leaves_no_file(tmp_path):
             w.write("/vehicle/wheel_speed", T0, {"t_ns": T0, "speed_mps": 1.0})
             raise RuntimeError("interrupted")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_fixed_decimal_fast_path_equals_the_json_parser(tmp_path):
+    # write_run declares fixed decimals and is read as scaled integers; RunWriter's
+    # messages are not, and go through the float / JSON path: values must agree exactly.
+    n = 500
+    t = _t(n)
+    accel = RNG.standard_normal((n, 3)).round(5)
+    cols = Columns.from_arrays("/imu", t, accel_mps2=accel, gyro_radps=accel.round(5) * 0.1)
+    bulk = write_run(tmp_path / "bulk.mcap", [cols])
+    slow = tmp_path / "slow.mcap"
+    with RunWriter(slow) as w:
+        for i in range(n):
+            w.write("/imu", int(t[i]), {"t_ns": int(t[i]), "accel_mps2": accel[i].tolist(),
+                                        "gyro_radps": (accel[i].round(5) * 0.1).tolist()})
+    a, b = read_run(bulk)["/imu"], read_run(slow)["/imu"]
+    assert np.array_equal(a.t_ns, b.t_ns)
+    np.testing.assert_array_equal(a["accel_mps2"], b["accel_mps2"])
+    np.testing.assert_allclose(a["gyro_radps"], b["gyro_radps"], atol=5e-8)
