@@ -394,6 +394,28 @@ def _decimals_metadata(cols: Columns) -> dict[str, str]:
     return {DECIMALS_METADATA: json.dumps(dec)}
 
 
+def _rows_one_template(cols: Columns, names: list[str], spec: FieldSpec) -> list[bytes] | None:
+    """All rows through one %-template over one number matrix, when every field is numeric
+    and present in every row (the common case); None otherwise."""
+    heads, blocks = [], []
+    for k in names:
+        kind = spec[k]
+        if kind == "string":
+            return None
+        a = np.asarray(cols.data[k], dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            return None
+        if kind == "integer":
+            heads.append(f'"{k}":%d')
+        else:
+            f = f"%.{field_decimals(k)}f"
+            heads.append(f'"{k}":' + (f if a.ndim == 1 else "[" + ",".join([f] * a.shape[1]) + "]"))
+        blocks.append(a.reshape(len(cols), -1))
+    tmpl = "{" + ",".join(['"t_ns":%d', *heads]) + "}"
+    rows = np.hstack(blocks).tolist() if blocks else [[] for _ in range(len(cols))]
+    return [(tmpl % (t, *r)).encode() for t, r in zip(cols.t_ns.tolist(), rows, strict=True)]
+
+
 def _column_rows(cols: Columns) -> list[bytes]:
     """Encode every row of ``cols`` as JSON with fixed decimals per field; an optional
     field that is NaN in a row is left out of that row."""
@@ -406,6 +428,9 @@ def _column_rows(cols: Columns) -> list[bytes]:
         if k != "t_ns" and k not in cols.data:
             raise InputError(f"topic {cols.topic}: required field '{k}' missing")
     names = [k for k in spec if k in cols.data]
+    fast = _rows_one_template(cols, names, spec)
+    if fast is not None:
+        return fast
     n = len(cols)
     parts: list[tuple[str, list[str] | list[Any], np.ndarray | None]] = []
     for k in names:
