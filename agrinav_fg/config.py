@@ -14,6 +14,10 @@ class FgConfig:
 
     Keyframes:
         keyframe_rate_hz: keyframes between GPS epochs, Hz (GPS epochs are always keyframes).
+            1 Hz (the GPS rate of the simulated and the paper's receivers): keyframes at the
+            GPS epochs only, and at 1 Hz through outages. Measured against 2 Hz on the five
+            scenarios: half the solver cost and no worse relative CEP95 (the IMU bridges a
+            second as well as half a second).
         keyframe_merge_s: a GPS fix this close (s) to the last keyframe attaches to it.
         lag_s: fixed-lag window of the online smoother, s.
         marginalize_step_s: key timestamps are quantized to this step (s), so old keys are
@@ -74,13 +78,19 @@ class FgConfig:
         relinearize_rot_rad, relinearize_pos_m, relinearize_vel_mps,
         relinearize_accel_bias_mps2, relinearize_gyro_bias_radps: ISAM2 relinearization
             thresholds per variable type.
-        relinearize_skip: ISAM2 relinearizes every this many updates.
+        relinearize_skip: ISAM2 checks for relinearization every this many updates (every
+            update re-solves; the Jacobians of the custom factors, Python callbacks, are
+            recomputed only on these). 10: same accuracy as 1 on the scenarios, ~30 % less
+            time.
         wildfire_threshold: ISAM2 stops propagating solution changes smaller than this.
-        marginal_sigma: compute each keyframe's marginal covariance (sigma_en_m).
+        marginal_sigma: compute the keyframes' marginal covariance (sigma_en_m; False: NaN).
+        sigma_period_s: ... at most every this many seconds (s; 0: every keyframe); the
+            keyframes in between report the last one. The marginal is the costliest query
+            of an update.
         batch_max_iterations: Levenberg-Marquardt iterations of the batch pass.
     """
 
-    keyframe_rate_hz: float = 2.0
+    keyframe_rate_hz: float = 1.0
     keyframe_merge_s: float = 0.02
     lag_s: float = 10.0
     marginalize_step_s: float = 2.0
@@ -135,9 +145,10 @@ class FgConfig:
     relinearize_vel_mps: float = 0.05
     relinearize_accel_bias_mps2: float = 0.01
     relinearize_gyro_bias_radps: float = 0.001
-    relinearize_skip: int = 1
+    relinearize_skip: int = 10
     wildfire_threshold: float = 1e-5
     marginal_sigma: bool = True
+    sigma_period_s: float = 5.0
     batch_max_iterations: int = 30
 
     def __post_init__(self) -> None:

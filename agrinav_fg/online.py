@@ -197,6 +197,8 @@ class FgStreaming:
     def _reset_state(self) -> None:
         """Forget the graph: wait for initialization from the next data."""
         self._smoother: gtsam.IncrementalFixedLagSmoother | None = None
+        self._sigma_en_m = np.full(2, np.nan)  # the last marginal sigma and its time
+        self._sigma_t_s = -math.inf
         self._initialized = False
         self._open: _Open | None = None
         self._last: KeyframeState | None = None
@@ -462,6 +464,7 @@ class FgStreaming:
         self._smoother = gtsam.IncrementalFixedLagSmoother(
             cfg.lag_s, _isam_params(cfg, self._colored.dim if self._colored else 0))
         self._initialized = True
+        self._sigma_t_s = -math.inf  # a new smoother: its first keyframe has a fresh sigma
         self._window.clear()
         self._delayed.clear()
         self._late = gtsam.NonlinearFactorGraph()
@@ -722,12 +725,14 @@ class FgStreaming:
             if self._colored is not None else None
         if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
             raise ValueError("non-finite estimate")
-        sig = np.full(2, np.nan)
-        if self.cfg.marginal_sigma:
+        sig = self._sigma_en_m
+        if self.cfg.marginal_sigma and (prior.t_s >= self._sigma_t_s + self.cfg.sigma_period_s
+                                        or prior.t_s < self._sigma_t_s):
             cov = self._smoother.marginalCovariance(_sym("x", i))
             r = pose.rotation().matrix()
             c_enu = r @ cov[3:, 3:] @ r.T
             sig = np.sqrt(np.maximum(np.diag(c_enu)[:2], 0.0))
+            self._sigma_en_m, self._sigma_t_s = sig, prior.t_s
         return KeyframeState(i, prior.t_s, pose, vel, bias, col, prior.omega_radps, sig)
 
     def _commit(self, st: KeyframeState, factors: gtsam.NonlinearFactorGraph) -> None:
