@@ -9,7 +9,7 @@ import pytest
 from agrinav.cli import main
 
 
-def _one_line_error(capsys, code: int, expect: str, rc: int) -> None:
+def _assert_one_line_error(capsys, code: int, expect: str, rc: int) -> None:
     err = capsys.readouterr().err.strip()
     assert rc == code
     assert expect in err and len(err.splitlines()) == 1, err
@@ -49,21 +49,21 @@ def test_compare_without_reference_still_reports(sim_run_no_reference, tmp_path,
 
 def test_bad_inputs_give_one_line_errors(sim_run, tmp_path, capsys):
     out = str(tmp_path / "x")
-    _one_line_error(capsys, 2, "no such file",
+    _assert_one_line_error(capsys, 2, "no such file",
                     main(["compare", str(tmp_path / "nope.mcap"), "-o", out]))
-    _one_line_error(capsys, 2, "unknown backend 'kalman'",
+    _assert_one_line_error(capsys, 2, "unknown backend 'kalman'",
                     main(["compare", str(sim_run), "-o", out, "--backends", "kalman"]))
-    _one_line_error(capsys, 2, "--sigma must be a positive",
+    _assert_one_line_error(capsys, 2, "--sigma must be a positive",
                     main(["compare", str(sim_run), "-o", out, "--sigma", "-5"]))
-    _one_line_error(capsys, 2, "not both",
+    _assert_one_line_error(capsys, 2, "not both",
                     main(["compare", str(sim_run), "-o", out, "--scenarios", "all"]))
-    _one_line_error(capsys, 2, "unknown scenario 'moon'",
+    _assert_one_line_error(capsys, 2, "unknown scenario 'moon'",
                     main(["compare", "-o", out, "--scenarios", "moon"]))
-    _one_line_error(capsys, 2, "give RUN.mcap or --scenarios", main(["compare", "-o", out]))
+    _assert_one_line_error(capsys, 2, "give RUN.mcap or --scenarios", main(["compare", "-o", out]))
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"this is not an mcap file at all")
-    _one_line_error(capsys, 2, "not an MCAP file", main(["compare", str(junk), "-o", out]))
-    _one_line_error(capsys, 2, "--seeds must be at least 1",
+    _assert_one_line_error(capsys, 2, "not an MCAP file", main(["compare", str(junk), "-o", out]))
+    _assert_one_line_error(capsys, 2, "--seeds must be at least 1",
                     main(["compare", "-o", out, "--scenarios", "road", "--seeds", "0"]))
 
 
@@ -96,7 +96,7 @@ def test_demo_without_the_bundled_run_says_how_to_make_it(tmp_path, capsys, monk
 
     monkeypatch.setattr(demo.run_demo, "__defaults__",
                         (tmp_path / "missing.mcap", ("gps",), False))
-    _one_line_error(capsys, 2, "agrinav simulate parallel-ii",
+    _assert_one_line_error(capsys, 2, "agrinav simulate parallel-ii",
                     main(["demo", "-o", str(tmp_path / "d")]))
 
 
