@@ -57,6 +57,7 @@ class FgConfig:
         speed_huber_k: Huber threshold on speed residuals (sigmas).
         speed_scale_sigma: relative sigma of wheel slip / radar scale errors (a speed's sigma
             is hypot(base, speed_scale_sigma * speed)).
+        radar_scale_sigma: the same for the radar (None: speed_scale_sigma).
         nhc_lateral_sigma_mps, nhc_vertical_sigma_mps: non-holonomic constraint, m/s.
         mag_sigma_rad: calibrated magnetometer heading sigma, rad.
         mag_huber_k: Huber threshold on magnetometer residuals (sigmas).
@@ -122,6 +123,7 @@ class FgConfig:
     radar_sigma_mps: float = 0.15
     speed_huber_k: float = 1.5
     speed_scale_sigma: float = 0.1
+    radar_scale_sigma: float | None = None
     nhc_lateral_sigma_mps: float = 0.1
     nhc_vertical_sigma_mps: float = 0.1
     mag_sigma_rad: float = math.radians(7.0)

@@ -641,7 +641,9 @@ class FgStreaming:
                 else self.cfg.radar_sigma_mps
             # slip and radar scale errors are proportional to speed and slow: weight them
             # so that GPS keeps the along-track position at road speeds
-            sig.append(math.hypot(base, self.cfg.speed_scale_sigma * v))
+            scale = self.cfg.speed_scale_sigma if src is SpeedSource.WHEEL or \
+                self.cfg.radar_scale_sigma is None else self.cfg.radar_scale_sigma
+            sig.append(math.hypot(base, scale * v))
         self._speed_acc = {}
         return rows, meas, sig
 

@@ -36,9 +36,11 @@ def online(drive_120):
 
 def test_online_beats_raw_gps_and_reports_every_keyframe(drive_120, online):
     pos, head = _errors(online, drive_120)
-    # 2 Hz keyframes over 120 s (start-up waits for a heading from GPS displacement)
-    assert 225 <= len(online) <= 240
-    np.testing.assert_allclose(np.diff(online.t_s), 0.5, atol=1e-6)
+    # keyframes at the configured rate over 120 s (start-up waits for a heading from GPS
+    # displacement)
+    rate_hz = FgConfig().keyframe_rate_hz
+    assert 0.93 * 120 * rate_hz <= len(online) <= 120 * rate_hz
+    np.testing.assert_allclose(np.diff(online.t_s), 1.0 / rate_hz, atol=1e-6)
     assert np.percentile(pos, 95) < 0.85 * _gps95(drive_120)
     assert np.rad2deg(np.percentile(head[10:], 95)) < 3.0
     assert np.all(np.isfinite(online.sigma_en_m)) and np.all(online.sigma_en_m > 0)
@@ -62,8 +64,8 @@ def test_sixty_second_outage_is_bridged(make_drive):
     tr = FgBackend().run(d.stream)
     pos, _ = _errors(tr, d)
     out = (tr.t_s > 41.0) & (tr.t_s < 100.0)
-    # keyframes go on at 2 Hz through the outage, flagged as dead reckoning
-    assert out.sum() >= 2 * 58 - 1
+    # keyframes go on at the configured rate through the outage, flagged as dead reckoning
+    assert out.sum() >= FgConfig().keyframe_rate_hz * 58 - 1
     assert tr.dead_reckoning[(tr.t_s > 44.0) & (tr.t_s < 100.0)].all()
     assert not tr.dead_reckoning[tr.t_s < 39.0].any()
     # drift over the 60 s: measured 2.5-3 m at the end of the outage (IMU + speeds + NHC)
@@ -76,7 +78,8 @@ def test_gps_only_run_uses_constant_velocity_model(make_drive):
     eng = FgStreaming(StreamSetup.of(d.stream))
     returned = [e for r in d.stream.records() if (e := eng.push(r)) is not None]
     # one push may complete two keyframes (no IMU between fixes): all are kept
-    assert not eng.imu_mode and len(returned) >= 55 and len(eng.estimates) > 110
+    assert not eng.imu_mode and len(returned) >= 55
+    assert len(eng.estimates) > 55 * FgConfig().keyframe_rate_hz
     assert eng.counts.get("keyframe intervals without IMU (constant-velocity model)", 0) == 0
     tr = FgBackend().run(d.stream)
     pos, head = _errors(tr, d)
@@ -120,7 +123,8 @@ def test_bad_records_are_counted_not_fatal(drive_120):
     assert eng.counts["ImuRecord: non-finite values skipped"] == 1
     assert eng.counts["time going backwards skipped"] == 1
     assert eng.counts["radar speeds flagged as outliers skipped"] == 1
-    assert n_est > 40 and eng.latest() is not None and eng.resets == 0
+    assert n_est > 18 * FgConfig().keyframe_rate_hz  # keyframes after the bad records
+    assert eng.latest() is not None and eng.resets == 0
 
 
 def test_solver_exception_resets_and_recovers(drive_120, monkeypatch):
@@ -148,7 +152,7 @@ def test_solver_exception_resets_and_recovers(drive_120, monkeypatch):
         eng.push(r)
     assert eng.resets == 1 and eng.counts["smoother resets"] == 1
     assert isinstance(eng._smoother, real)
-    assert len(eng.estimates) > n_before + 30
+    assert len(eng.estimates) > n_before + 15 * FgConfig().keyframe_rate_hz
     t = np.array([e.t_s for e in eng.estimates])
     assert np.all(np.diff(t) > 0)
     last = eng.latest()
