@@ -20,6 +20,13 @@ by the slip. The filter therefore keeps a running ratio radar / wheel (the radar
 ground, not the wheels) and scales each wheel reading by it before the update. Until that
 ratio is known (no radar yet, or none at all) the wheel sigma gets a slip term
 proportional to speed: ``sqrt(r_wheel^2 + (wheel_slip_sigma * v)^2)``.
+
+Speed scale (the paper is silent on it too): a radar reads a percent or so off (its mounting
+angle), which at road speed is 0.1 m/s of bias; the colored-noise states then take the
+growing dead-reckoning drift for receiver error. The GPS speed over ground has no such
+bias, so each fresh GPS velocity nudges a running scale ``speed_scale`` towards
+``GPS speed / predicted speed`` (both at ``t - delay``), with time constant
+``speed_scale_tau_s``; radar and slip-corrected wheel readings are multiplied by it.
 """
 
 from __future__ import annotations
@@ -50,6 +57,12 @@ class EkfConfig:
             (and have the same sign), m/s.
         wheel_slip_sigma: slip uncertainty (fraction of speed) added to the wheel sigma
             while the slip is not known from the radar.
+        speed_scale_tau_s: time constant of the GPS-speed calibration of the radar and
+            wheel scale, s (0 disables it).
+        speed_scale_min_speed_mps: the scale is learned only above this GPS speed, m/s.
+        speed_scale_max_step: a single GPS/predicted speed ratio is clipped to
+            ``1 +- speed_scale_max_step`` before it enters the running scale (GPS speed
+            outliers).
         r_mag_deg: Table II magnetometer heading sigma, deg.
         course_speed_sigma_mps: extra course noise at low speed: the course sigma becomes
             ``sqrt(r^2 + (course_speed_sigma_mps / speed)^2)`` rad (speed noise over speed).
@@ -101,6 +114,9 @@ class EkfConfig:
     wheel_slip_tau_s: float = 20.0
     wheel_slip_min_speed_mps: float = 1.0
     wheel_slip_sigma: float = 0.08
+    speed_scale_tau_s: float = 60.0
+    speed_scale_min_speed_mps: float = 1.5
+    speed_scale_max_step: float = 0.1
     r_mag_deg: float = 7.0
     course_speed_sigma_mps: float = 0.1
     default_hdop: float = 1.5

@@ -215,6 +215,9 @@ class EkfCore:
         self.wheel_scale: float | None = None
         self._slip_t_s = -math.inf
         self._last_wheel_mps: float | None = None
+        # radar/wheel scale learned from the GPS speed over ground
+        self.speed_scale = 1.0
+        self._scale_t_s: float | None = None
         self.gate_pos = chi2_gate(c.gate_gps_position, 3)
         self.gate_vel = chi2_gate(c.gate_gps_velocity, 2)
         self.gate_speed = chi2_gate(c.gate_speed, 3)
@@ -292,6 +295,7 @@ class EkfCore:
         cfg = self.cfg
         if cfg.use_gps_velocity:
             z_pred, h = h_gps_velocity(self.x, delay_dv_mps, self.layout)
+            self._learn_speed_scale(speed_mps, math.hypot(z_pred[0], z_pred[1]))
             self._apply("gps_velocity", vel_en_mps - z_pred, h, self.r_vel, self.gate_vel)
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
             return
@@ -321,6 +325,21 @@ class EkfCore:
         ok = self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
         self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
+    def _learn_speed_scale(self, gps_speed_mps: float, predicted_speed_mps: float) -> None:
+        """Nudge the radar/wheel scale towards GPS speed / predicted speed (both m/s, at
+        ``t - delay``; the prediction rides on the scaled speeds, so this integrates the
+        remaining ratio)."""
+        cfg = self.cfg
+        lo = cfg.speed_scale_min_speed_mps
+        if cfg.speed_scale_tau_s <= 0 or not (gps_speed_mps > lo and predicted_speed_mps > lo):
+            return
+        step = cfg.speed_scale_max_step
+        ratio = min(max(gps_speed_mps / predicted_speed_mps, 1.0 - step), 1.0 + step)
+        if self._scale_t_s is not None:
+            a = 1.0 - math.exp(-(self.t_s - self._scale_t_s) / cfg.speed_scale_tau_s)
+            self.speed_scale *= 1.0 + a * (ratio - 1.0)
+        self._scale_t_s = self.t_s
+
     def _observe_slip(self, wheel_mps: float | None, radar_mps: float) -> None:
         """Update the running radar/wheel ratio with one radar reading and the latest wheel
         reading (both raw, m/s); only at speed and with the same sign."""
@@ -342,10 +361,11 @@ class EkfCore:
         """(slip-corrected wheel speed m/s, its variance m^2/s^2): scaled by the radar ratio
         once known, else the raw reading with the slip term added to the variance."""
         self._last_wheel_mps = wheel_mps
+        k = self.speed_scale
         if self.wheel_scale is not None:
-            return wheel_mps * self.wheel_scale, self.var_wheel
+            return wheel_mps * self.wheel_scale * k, self.var_wheel
         slip = self.cfg.wheel_slip_sigma * wheel_mps
-        return wheel_mps, self.var_wheel + slip * slip
+        return wheel_mps * k, self.var_wheel + slip * slip
 
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
         """Wheel or radar forward speed, m/s (signed); a wheel reading is slip-corrected
@@ -354,7 +374,7 @@ class EkfCore:
         z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
         z = _SPEED_Z.copy()
         if radar:
-            z[0] = speed_mps
+            z[0] = speed_mps * self.speed_scale
             if self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed):
                 self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
         else:
@@ -375,7 +395,7 @@ class EkfCore:
         hph = h @ pht
         zp = z_pred.tolist()
         rw = [wheel_mps - zp[0], -zp[1], -zp[2]]
-        rr = [radar_mps - zp[0], -zp[1], -zp[2]]
+        rr = [radar_mps * self.speed_scale - zp[0], -zp[1], -zp[2]]
         m = hph.tolist()
         vr = self.var_radar
         sw = [[m[0][0] + vw, m[0][1], m[0][2]], [m[1][0], m[1][1] + vw, m[1][2]],

@@ -47,3 +47,19 @@ def test_wheel_scale_follows_radar_ratio():
         core.speeds(3.3, 3.0, 0.0, 0.0)
     assert abs(core.wheel_scale - 3.0 / 3.3) < 1e-3
     assert core._wheel_corrected(3.3) == (3.3 * core.wheel_scale, cfg.r_wheel_mps ** 2)
+
+
+def test_radar_scale_error_is_learned_from_gps_speed(synth):
+    stream, truth = synth(600.0, seed=8)
+    off = replace(stream, radar=replace(stream.radar, speed_mps=stream.radar.speed_mps * 1.04))
+    b = EkfBackend()
+    traj = b.run(off)
+    late = traj.t_s > 300.0  # after a few scale time constants
+    i = np.clip(np.rint(traj.t_s[late] / 0.01).astype(int), 0, truth.t_s.size - 1)
+    v_true = np.hypot(*truth.vel_enu_mps[i, :2].T)
+    err = (np.hypot(*traj.vel_enu_mps[late, :2].T) - v_true)[v_true > 1.0]
+    fixed = EkfBackend(config=EkfConfig(speed_scale_tau_s=0.0)).run(off)
+    err0 = (np.hypot(*fixed.vel_enu_mps[late, :2].T) - v_true)[v_true > 1.0]
+    print(f"4 % radar scale error: mean speed error {err.mean():+.3f} m/s learned, "
+          f"{err0.mean():+.3f} m/s without")
+    assert abs(err.mean()) < 0.03 < abs(err0.mean())
