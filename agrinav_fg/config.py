@@ -23,7 +23,10 @@ class FgConfig:
         marginalize_step_s: key timestamps are quantized to this step (s), so old keys are
             marginalized in groups and the window spans lag_s to lag_s + step. GTSAM's
             fixed-lag smoother re-orders the whole window whenever it marginalizes; doing
-            that once per step instead of every keyframe keeps updates incremental. 0: exact.
+            that once per step instead of every keyframe keeps updates incremental; the
+            update that marginalizes marks most of the window, so ISAM2 re-linearizes all of
+            it (every custom factor's Python callback): 5 s does that every fifth update at
+            1 Hz (measured 17 % less solver time than 2 s, same accuracy). 0: exact.
 
     IMU (CombinedImuFactor; continuous-time densities):
         accel_noise_mps2_rthz, gyro_noise_radps_rthz: white noise densities.
@@ -94,7 +97,7 @@ class FgConfig:
     keyframe_rate_hz: float = 1.0
     keyframe_merge_s: float = 0.02
     lag_s: float = 10.0
-    marginalize_step_s: float = 2.0
+    marginalize_step_s: float = 5.0
 
     accel_noise_mps2_rthz: float = 0.03
     gyro_noise_radps_rthz: float = 0.003

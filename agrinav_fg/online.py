@@ -66,6 +66,36 @@ def _sym(ch: str, i: int) -> int:
     return gtsam.symbol(ch, i)
 
 
+# Finite-value checks per record type: one dot product per vector (NaN and inf propagate);
+# these run for every record.
+
+def _imu_finite(m: ImuRecord) -> bool:
+    a, g = m.accel_tractor_mps2, m.gyro_tractor_radps
+    return math.isfinite(float(a @ a) + float(g @ g) + m.roll_rad + m.pitch_rad)
+
+
+def _gps_finite(m: GpsPositionRecord) -> bool:
+    p = m.pos_enu_m
+    return math.isfinite(float(p @ p))
+
+
+def _gps_velocity_finite(m: GpsVelocityRecord) -> bool:
+    v = m.vel_en_mps
+    return math.isfinite(float(v @ v) + m.course_rad + m.speed_mps + m.delay_s)
+
+
+def _speed_finite(m: SpeedRecord) -> bool:
+    return math.isfinite(m.speed_mps)
+
+
+def _heading_finite(m: HeadingRecord) -> bool:
+    return math.isfinite(m.heading_rad) or not m.valid
+
+
+def _hitch_finite(m: HitchRecord) -> bool:
+    return True
+
+
 @dataclass
 class KeyframeState:
     """A keyframe's latest estimate (at-time after its update, smoothed later)."""
@@ -184,12 +214,23 @@ class FgStreaming:
         self._imu_last: ImuRecord | None = None
         self._imu_cursor = -math.inf
         self._imu_gap = False
-        self._imu_sum_acc = np.zeros(3)
-        self._imu_sum_gyr = np.zeros(3)
         self._imu_sum_dt = 0.0
         self._last_t = -math.inf
         self._last_gps_used_t = -math.inf
         self._mag: tuple[float, float] | None = None
+        self._merge_s = cfg.keyframe_merge_s
+        self._imu_step_s = cfg.imu_integration_step_s
+        self._imu_max_gap_s = cfg.imu_max_gap_s
+        self._imu_held: list[ImuRecord] = []  # samples held since the last flush ...
+        self._imu_held_dt: list[float] = []  # ... and for how long each, s
+        # record type -> (finite-value check, handler)
+        self._handlers = {
+            ImuRecord: (_imu_finite, self._on_imu),
+            GpsPositionRecord: (_gps_finite, self._on_gps),
+            GpsVelocityRecord: (_gps_velocity_finite, self._on_gps_velocity),
+            SpeedRecord: (_speed_finite, self._on_speed),
+            HeadingRecord: (_heading_finite, self._on_heading),
+            HitchRecord: (_hitch_finite, self._on_hitch)}
         self._reset_state()
 
     # ------------------------------------------------------------------ state
@@ -235,6 +276,8 @@ class FgStreaming:
     def push(self, measurement: Measurement) -> Estimate | None:
         """Take one measurement (time order); return the estimate of the keyframe that
         this measurement completed, if any (the newest one when several completed)."""
+        # this runs for every record (~230 per second of a run): one dict look-up for the
+        # handler and an inline check for keyframe work instead of calls
         n_before = len(self.estimates)
         t = float(measurement.t_s)
         if not math.isfinite(t):
@@ -243,27 +286,34 @@ class FgStreaming:
         if t < self._last_t - _EPS_T:
             self._count("time going backwards skipped")
             return None
-        self._last_t = max(self._last_t, t)
-        if not self._finite(measurement):
+        if t > self._last_t:
+            self._last_t = t
+        entry = self._handlers.get(type(measurement)) or self._handler_of(measurement)
+        if entry is None:
+            return None
+        finite, handler = entry
+        if not finite(measurement):
             self._count(f"{type(measurement).__name__}: non-finite values skipped")
             return None
         if self._initialized:
-            self._advance_to(t)
-        if isinstance(measurement, ImuRecord):
-            self._on_imu(measurement)
-        elif isinstance(measurement, GpsPositionRecord):
-            self._on_gps(measurement)
-        elif isinstance(measurement, GpsVelocityRecord):
-            self._on_gps_velocity(measurement)
-        elif isinstance(measurement, SpeedRecord):
-            self._on_speed(measurement)
-        elif isinstance(measurement, HeadingRecord):
-            self._on_heading(measurement)
-        elif isinstance(measurement, HitchRecord):
-            pass  # the implement track is computed from the trajectory (agrinav.implement)
-        else:
-            self._count(f"unknown record type {type(measurement).__name__} skipped")
+            op = self._open
+            if (t > op.t_s + self._merge_s) if op is not None \
+                    else (t >= self._next_kf_t - _EPS_T):
+                self._advance_to(t)
+        handler(measurement)
         return self.estimates[-1] if len(self.estimates) > n_before else None
+
+    def _handler_of(self, m: Measurement) -> tuple | None:
+        """(check, handler) of a record whose type is a subclass of a stream record (None,
+        counted, for an unknown type)."""
+        for typ, h in self._handlers.items():
+            if isinstance(m, typ):
+                return h
+        self._count(f"unknown record type {type(m).__name__} skipped")
+        return None
+
+    def _on_hitch(self, m: HitchRecord) -> None:
+        """The implement track is computed from the trajectory (agrinav.implement)."""
 
     def finish(self) -> Estimate | None:
         """Hand the open keyframe (if any) to the smoother; call at the end of a stream."""
@@ -271,24 +321,6 @@ class FgStreaming:
         if self._open is not None:
             self._flush()
         return self.estimates[-1] if len(self.estimates) > n_before else None
-
-    @staticmethod
-    def _finite(m: Measurement) -> bool:
-        # one dot product per vector: NaN and inf propagate (this runs for every record)
-        if isinstance(m, ImuRecord):
-            a, g = m.accel_tractor_mps2, m.gyro_tractor_radps
-            return math.isfinite(float(a @ a) + float(g @ g) + m.roll_rad + m.pitch_rad)
-        if isinstance(m, GpsPositionRecord):
-            p = m.pos_enu_m
-            return math.isfinite(float(p @ p))
-        if isinstance(m, GpsVelocityRecord):
-            v = m.vel_en_mps
-            return math.isfinite(float(v @ v) + m.course_rad + m.speed_mps + m.delay_s)
-        if isinstance(m, SpeedRecord):
-            return math.isfinite(m.speed_mps)
-        if isinstance(m, HeadingRecord):
-            return math.isfinite(m.heading_rad) or not m.valid
-        return True
 
     def _advance_to(self, t: float) -> None:
         """Flush the open keyframe once time has moved past it and create the scheduled
@@ -325,24 +357,29 @@ class FgStreaming:
         dt = t - self._imu_cursor
         if dt <= 0.0:
             return
-        if t - m.t_s <= self.cfg.imu_max_gap_s:
-            # samples are averaged over imu_integration_step_s before preintegration: the
-            # per-sample call is the hot path of the whole back end at 100 Hz
-            self._imu_sum_acc += m.accel_tractor_mps2 * dt
-            self._imu_sum_gyr += m.gyro_tractor_radps * dt
+        if t - m.t_s <= self._imu_max_gap_s:
+            # samples are averaged over imu_integration_step_s before preintegration (the
+            # per-sample call is the hot path at 100 Hz); per sample only list appends, the
+            # weighted mean is one product at _flush_imu
+            self._imu_held.append(m)
+            self._imu_held_dt.append(dt)
             self._imu_sum_dt += dt
-            if self._imu_sum_dt >= self.cfg.imu_integration_step_s:
+            if self._imu_sum_dt >= self._imu_step_s:
                 self._flush_imu()
         else:
             self._imu_gap = True
         self._imu_cursor = t
 
     def _flush_imu(self) -> None:
-        if self._imu_sum_dt > 0.0 and self._pim is not None:
+        held = self._imu_held
+        if held and self._pim is not None:
             dt = self._imu_sum_dt
-            self._pim.integrateMeasurement(self._imu_sum_acc / dt, self._imu_sum_gyr / dt, dt)
-        self._imu_sum_acc = np.zeros(3)
-        self._imu_sum_gyr = np.zeros(3)
+            w = np.asarray(self._imu_held_dt) / dt
+            acc = w @ np.array([r.accel_tractor_mps2 for r in held])
+            gyr = w @ np.array([r.gyro_tractor_radps for r in held])
+            self._pim.integrateMeasurement(acc, gyr, dt)
+        self._imu_held = []
+        self._imu_held_dt = []
         self._imu_sum_dt = 0.0
 
     def _gps_ok(self, m: GpsPositionRecord) -> bool:
