@@ -209,12 +209,13 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     f_t = case_to_tractor(accel_case_mps2, mount_rpy_rad)
     w_raw = case_to_tractor(gyro_case_radps, mount_rpy_rad)
     bias = np.zeros_like(w_raw)
+    still = None
     if speed is None:
-        tally.note(IMU, "no speed sensor: gyro bias not removed")
+        tally.note(IMU, "no speed sensor: gyro and accelerometer bias not removed")
     else:
         still = standstill_mask(t_s, speed.moving, s)
         if not np.any(still):
-            tally.note(IMU, "no standstill: gyro bias not removed")
+            tally.note(IMU, "no standstill: gyro and accelerometer bias not removed")
         bias = gyro_bias_causal(t_s, w_raw, still, int(round(s.standstill_min_s / dt)),
                                 speed.lag_s)
     w_t = w_raw - bias
@@ -248,9 +249,19 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
                       int(np.sum(~have_unit)))
     gaps = int(np.sum(np.diff(t_s) > s.max_imu_gap_s)) if t_s.shape[0] > 1 else 0
     tally.add(IMU, f"gaps longer than {s.max_imu_gap_s:g} s", gaps)
+    a_lvl = accel_level(f_o, roll, pitch, s.gravity_mps2)
+    if still is not None and np.any(have_unit):
+        # standing still the level acceleration is zero: its mean is the accelerometer
+        # bias (plus the gravity leak of a roll/pitch offset), per run, as for the gyro.
+        # Only where the unit's own roll/pitch are used: the attitude filter levels on the
+        # accelerometer, so there a constant bias is already absorbed in its tilt (and its
+        # settling at the start would be taken for bias).
+        a_bias = gyro_bias_causal(t_s, a_lvl, still, int(round(s.standstill_min_s / dt)),
+                                  speed.lag_s)
+        a_lvl = a_lvl - np.where(have_unit[:, None], a_bias, 0.0)
     return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_raw,
                     roll_rad=roll, pitch_rad=pitch,
-                    accel_level_mps2=accel_level(f_o, roll, pitch, s.gravity_mps2),
+                    accel_level_mps2=a_lvl,
                     yaw_rate_radps=yaw_rate(w_t, roll, pitch), gyro_bias_radps=bias)
 
 

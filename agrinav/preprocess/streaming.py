@@ -81,7 +81,9 @@ class _ImuFilters:
         self.n_still = 0
         self.still_sum = [0.0, 0.0, 0.0]
         self.bias = [0.0, 0.0, 0.0]
-        self.pending: deque[tuple[float, list[float]]] = deque()
+        self.accel_sum = [0.0, 0.0, 0.0]  # level acceleration over the still samples
+        # (t, gyro, level acceleration once computed) awaiting the GPS standstill verdict
+        self.pending: deque[list[Any]] = deque()
 
 
 class StreamingPreprocessor:
@@ -269,15 +271,18 @@ class StreamingPreprocessor:
 
     @staticmethod
     def _still_step(st: _ImuFilters, t_s: float, w_raw: list[float], moving: bool,
-                    trim_s: float) -> None:
+                    trim_s: float) -> bool:
         """standstill.standstill_mask and the running sums of gyro_bias_causal, one
-        sample in time order."""
+        sample in time order; True when the sample joined the standstill sums (the
+        caller adds its level acceleration to ``accel_sum``)."""
         if moving:
             st.last_moving_t = t_s
         elif t_s - st.last_moving_t >= trim_s:
             st.n_still += 1
             for i in range(3):
                 st.still_sum[i] += w_raw[i]
+            return True
+        return False
 
     # ------------------------------------------------------------------ IMU
 
@@ -310,18 +315,24 @@ class StreamingPreprocessor:
         f_t = [m[i][0] * a_c[0] + m[i][1] * a_c[1] + m[i][2] * a_c[2] for i in range(3)]
         w_raw = [m[i][0] * g_c[0] + m[i][1] * g_c[1] + m[i][2] * g_c[2] for i in range(3)]
         v_held = None if held is None else held[0]
-        # standstill gyro bias (standstill.py)
+        # standstill gyro and accelerometer bias (standstill.py)
+        still_now = False
+        entry: list[Any] | None = None
         if held is None:
             st.last_moving_t = t_s  # no speed yet: cannot say it stands still
         elif held[2] != "gps":
-            self._still_step(st, t_s, w_raw, abs(held[0]) >= held[1], s.standstill_trim_s)
+            still_now = self._still_step(st, t_s, w_raw, abs(held[0]) >= held[1],
+                                         s.standstill_trim_s)
         else:  # GPS reports late: judge samples once the reports around them are in
-            st.pending.append((t_s, w_raw))
+            entry = [t_s, w_raw, None]
+            st.pending.append(entry)
             lag = self.delay_s + s.gps_standstill_margin_s
             while st.pending and st.pending[0][0] <= t_s - lag:
-                tk, wk = st.pending.popleft()
-                self._still_step(st, tk, wk, not self._gps_slow(tk, held[1]),
-                                 s.standstill_trim_s)
+                tk, wk, ak = st.pending.popleft()
+                if (self._still_step(st, tk, wk, not self._gps_slow(tk, held[1]),
+                                     s.standstill_trim_s) and ak is not None):
+                    for i in range(3):
+                        st.accel_sum[i] += ak[i]
         if st.n_still >= st.min_still:
             st.bias = [v / st.n_still for v in st.still_sum]
         w_t = [w_raw[i] - st.bias[i] for i in range(3)]
@@ -349,9 +360,11 @@ class StreamingPreprocessor:
         rat = st.rate.step(rates)
         roll, pitch = ref[0] + rat[0], ref[1] + rat[1]
         e = f.get("euler_rad")
+        unit = False
         if e is not None:
             e = [float(x) for x in np.asarray(e, dtype=float).reshape(-1)]
             if len(e) == 3 and all(math.isfinite(x) for x in e):
+                unit = True
                 sr, cr = math.sin(e[0]), math.cos(e[0])
                 sp, cp = math.sin(e[1]), math.cos(e[1])
                 bc = (-sp, sr * cp, cr * cp)  # the case's bottom row, yaw-free (imu.py)
@@ -361,7 +374,15 @@ class StreamingPreprocessor:
         sr, cr, sp, cp = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch)
         y = cr * f_o[1] - sr * f_o[2]
         z = sr * f_o[1] + cr * f_o[2]
-        a_lvl = np.array([cp * f_o[0] + sp * z, y, -sp * f_o[0] + cp * z - s.gravity_mps2])
+        a_raw = [cp * f_o[0] + sp * z, y, -sp * f_o[0] + cp * z - s.gravity_mps2]
+        if entry is not None:
+            entry[2] = a_raw
+        if still_now:
+            for i in range(3):
+                st.accel_sum[i] += a_raw[i]
+        if unit and held is not None and st.n_still >= st.min_still:  # as build.imu_block
+            a_raw = [a_raw[i] - st.accel_sum[i] / st.n_still for i in range(3)]
+        a_lvl = np.array(a_raw)
         out: list[Measurement] = [ImuRecord(t_s, np.array(f_t), np.array(w_raw), roll, pitch,
                                             a_lvl, (sr * w_t[1] + cr * w_t[2]) / cp)]
         mag = f.get("mag")
