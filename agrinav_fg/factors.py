@@ -11,17 +11,17 @@ A point ``l`` (tractor frame, relative to the IMU) is at ``p + R l`` in ENU.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import gtsam
 import numpy as np
 
-from agrinav.frames import wrap_angle
-
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``[v]x`` with ``[v]x w = v x w``."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    a, b, c = v.tolist()  # Python floats: building the matrix from them is ~5x faster
+    return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
 
 
 # --------------------------------------------------------------------- pure functions
@@ -40,14 +40,22 @@ def gps_position_residual(rot: np.ndarray, pos_m: np.ndarray, colored: np.ndarra
         meas_enu_m: (3,) measured antenna position, m.
     Returns: residual (3,) m, and when ``jac`` the Jacobians (3, 6) pose and (3, 2n) colored.
     """
-    pred = pos_m + rot @ lever_m
+    # scalar math on Python floats (numpy costs microseconds per 3x3 operation): this runs
+    # in a solver callback on every linearization
+    rr = rot.tolist()
+    lx, ly, lz = lever_m.tolist()
+    res = [row[0] * lx + row[1] * ly + row[2] * lz + p - z
+           for row, p, z in zip(rr, pos_m.tolist(), meas_enu_m.tolist(), strict=True)]
     n = c_e.shape[0]
     if colored is not None:
-        pred = pred + np.array([c_e @ colored[:n], c_n @ colored[n:], 0.0])
-    r = pred - meas_enu_m
+        res[0] += float(c_e @ colored[:n])
+        res[1] += float(c_n @ colored[n:])
+    r = np.array(res)
     if not jac:
         return r, None, None
-    h_pose = np.hstack([-rot @ skew(lever_m), rot])
+    # [-R [l]x, R]; row i of -R [l]x is l x R_i (R_i the row)
+    h_pose = np.array([[r2 * ly - r1 * lz, r0 * lz - r2 * lx, r1 * lx - r0 * ly, r0, r1, r2]
+                       for r0, r1, r2 in rr])
     h_col = np.zeros((3, 2 * n))
     h_col[0, :n] = c_e
     h_col[1, n:] = c_n
@@ -68,32 +76,35 @@ def body_velocity_residual(rot: np.ndarray, vel_enu_mps: np.ndarray, omega_term:
         meas: (len(rows),) measured body velocities, m/s.
     Returns: residual, and Jacobians w.r.t. the pose (k, 6) and the velocity (k, 3).
     """
-    u0 = rot.T @ vel_enu_mps
+    rt = rot.T
+    u0 = rt @ vel_enu_mps
     r = (u0 + omega_term)[rows] - meas
     if not jac:
         return r, None, None
     h_pose = np.zeros((len(rows), 6))
     h_pose[:, :3] = skew(u0)[rows]
-    return r, h_pose, rot.T[rows]
+    return r, h_pose, rt[rows]
 
 
 def heading_of(rot: np.ndarray) -> float:
     """Heading (yaw, rad CCW from East) of a tractor-to-ENU rotation."""
-    return float(np.arctan2(rot[1, 0], rot[0, 0]))
+    return math.atan2(float(rot[1, 0]), float(rot[0, 0]))
 
 
 def heading_residual(rot: np.ndarray, meas_rad: float, jac: bool = True):
     """Heading factor: ``wrap(yaw(R) - psi_meas)`` (rad), Jacobian (1, 6) w.r.t. the pose."""
-    r = np.array([float(wrap_angle(heading_of(rot) - meas_rad))])
+    # scalar math on Python floats: this runs in a solver callback on every linearization
+    (r00, r01, r02), (r10, r11, r12) = rot[:2].tolist()
+    e = (math.atan2(r10, r00) - float(meas_rad) + math.pi) % (2.0 * math.pi) - math.pi
+    r = np.array([e])
     if not jac:
         return r, None
-    # d(R e_x) = R (dtheta x e_x) = R [0, dth_z, -dth_y]
-    r00, r10 = rot[0, 0], rot[1, 0]
+    # d(R e_x) = R (dtheta x e_x) = R [0, dth_z, -dth_y]:
+    # d r10 = [0, -r12, r11] dtheta, d r00 = [0, -r02, r01] dtheta
     den = r00 * r00 + r10 * r10
-    d_r10 = np.array([0.0, -rot[1, 2], rot[1, 1]])
-    d_r00 = np.array([0.0, -rot[0, 2], rot[0, 1]])
     h = np.zeros((1, 6))
-    h[0, :3] = (r00 * d_r10 - r10 * d_r00) / den
+    h[0, 1] = (r10 * r02 - r00 * r12) / den
+    h[0, 2] = (r00 * r11 - r10 * r01) / den
     return r, h
 
 
@@ -108,14 +119,24 @@ def gps_velocity_residual(rot: np.ndarray, vel_a: np.ndarray, vel_b: np.ndarray,
         meas_en_mps: (2,) measured East/North velocity, m/s.
     Returns: residual (2,), Jacobians pose (2, 6), vel_a (2, 3), vel_b (2, 3).
     """
-    lever_v = rot @ omega_x_lever
-    r = ((1.0 - w_b) * vel_a + w_b * vel_b + lever_v)[:2] - meas_en_mps
+    # scalar math on Python floats, as gps_position_residual
+    wa = 1.0 - w_b
+    ox, oy, oz = omega_x_lever.tolist()
+    (r00, r01, r02), (r10, r11, r12) = rot[:2].tolist()
+    (ae, an), (be, bn), (ze, zn) = vel_a[:2].tolist(), vel_b[:2].tolist(), meas_en_mps.tolist()
+    r = np.array([wa * ae + w_b * be + r00 * ox + r01 * oy + r02 * oz - ze,
+                  wa * an + w_b * bn + r10 * ox + r11 * oy + r12 * oz - zn])
     if not jac:
         return r, None, None, None
+    # rows of -R [o]x: o x R_i
     h_pose = np.zeros((2, 6))
-    h_pose[:, :3] = (-rot @ skew(omega_x_lever))[:2]
-    eye = np.eye(3)[:2]
-    return r, h_pose, (1.0 - w_b) * eye, w_b * eye
+    h_pose[:, :3] = [[r02 * oy - r01 * oz, r00 * oz - r02 * ox, r01 * ox - r00 * oy],
+                     [r12 * oy - r11 * oz, r10 * oz - r12 * ox, r11 * ox - r10 * oy]]
+    h_a = np.zeros((2, 3))
+    h_a[0, 0] = h_a[1, 1] = wa
+    h_b = np.zeros((2, 3))
+    h_b[0, 0] = h_b[1, 1] = w_b
+    return r, h_pose, h_a, h_b
 
 
 def cv_motion_residual(rot_i: np.ndarray, p_i: np.ndarray, v_i: np.ndarray, rot_j: np.ndarray,
