@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -363,18 +363,63 @@ def prepare_stream(run: Run, calibration: Calibration | None = None, crs: str | 
     try:
         from agrinav.calibration.runs import magnetometer_from_run
 
-        mag_cal = magnetometer_from_run(run, calibration).calibration
+        fit = magnetometer_from_run(run, calibration)
     except AgrinavError as exc:
         notes.append(f"the run has a magnetometer but no calibration, and calibrating it on "
                      f"the run failed ({exc}): the magnetometer heading is not used")
         return build_stream(run, crs=crs, calibration=calibration), notes
+    mag_cal = fit.calibration
+    delay_note = f"fitted GPS course delay {mag_cal.course_delay_s:.2f} s"
+    if not delay_is_pinned(fit.delays_s, fit.delay_rms_rad, mag_cal.course_delay_s):
+        model_delay = _receiver_delay_s(run)
+        if model_delay is not None:
+            delay_note = (f"the fitted GPS course delay {mag_cal.course_delay_s:.2f} s is not "
+                          f"pinned by this drive (the residual is flat within "
+                          f"+-{DELAY_PIN_WINDOW_S:g} s), the receiver model's "
+                          f"{model_delay:.2f} s is used")
+            mag_cal = replace(mag_cal, course_delay_s=model_delay)
     mounting = calibration.mounting if calibration is not None else None
     stream = build_stream(run, crs=crs,
                           calibration=Calibration(magnetometer=mag_cal, mounting=mounting))
     notes.append("the magnetometer had no calibration: it was calibrated on this run itself "
-                 f"(paper Section III.A; fitted GPS course delay {mag_cal.course_delay_s:.2f} "
-                 f"s, heading residual {np.rad2deg(mag_cal.residual_rms_rad):.1f} deg RMS)")
+                 f"(paper Section III.A; {delay_note}, heading residual "
+                 f"{np.rad2deg(mag_cal.residual_rms_rad):.1f} deg RMS)")
     return stream, notes
+
+
+DELAY_PIN_WINDOW_S = 0.25
+"""A run-fitted course delay is trusted when the heading residual rises by more than
+``DELAY_PIN_RISE`` within this distance of the best delay on both sides, s."""
+DELAY_PIN_RISE = 0.01
+"""Relative rise of the heading residual RMS that pins the delay (1 %)."""
+
+
+def delay_is_pinned(delays_s: np.ndarray, rms_rad: np.ndarray, best_s: float) -> bool:
+    """Whether a delay scan (delays s, residual RMS rad) pins its best delay ``best_s``:
+    the residual at ``best_s -+ DELAY_PIN_WINDOW_S`` exceeds its minimum by more than
+    ``DELAY_PIN_RISE`` on both sides. A straight drive (the road) leaves the residual
+    nearly flat: the course delay only shows in turns, and a fit there is mostly noise."""
+    d = np.asarray(delays_s, dtype=float)
+    r = np.asarray(rms_rad, dtype=float)
+    ok = np.isfinite(r)
+    if ok.sum() < 3:
+        return False
+    d, r = d[ok], r[ok]
+    lo, hi = best_s - DELAY_PIN_WINDOW_S, best_s + DELAY_PIN_WINDOW_S
+    if lo < d[0] or hi > d[-1]:
+        return False
+    limit = (1.0 + DELAY_PIN_RISE) * float(r.min())
+    return bool(np.interp(lo, d, r) > limit and np.interp(hi, d, r) > limit)
+
+
+def _receiver_delay_s(run: Run) -> float | None:
+    """The course delay (s) of the run's receiver model, None if it cannot be loaded."""
+    from agrinav.config import load_receiver
+
+    try:
+        return float(load_receiver(run.vehicle.receiver).course_delay_s)
+    except AgrinavError:
+        return None
 
 
 def compare_run(path: str | Path, backends: list[str] | tuple[str, ...] = ("gps", "ekf", "fg"),
