@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import struct
 import zlib
@@ -523,6 +524,24 @@ class RunWriter:
         data = msg if isinstance(msg, bytes) else encode_message(msg)
         self._writer.add_message(self.channel(topic), int(t_ns), data, int(t_ns), self._seq)
         self._seq += 1
+
+    def flush(self, fsync: bool = False) -> None:
+        """End the chunk in progress and hand the file to the OS (to the disk with
+        ``fsync``): a crash after this keeps everything written so far readable."""
+        if self._closed:
+            return
+        self._writer.flush()
+        if fsync:
+            os.fsync(self._fh.fileno())
+
+    def add_metadata(self, name: str, record: Mapping[str, str]) -> None:
+        """Add a metadata record mid-file (e.g. the CRS once the first fix is known)."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in record.items()})
+
+    @property
+    def temp_path(self) -> Path:
+        """Where the file is being written until :meth:`close` renames it."""
+        return self._out.tmp
 
     def close(self) -> Path:
         """Finish the file and rename it into place; returns the final path."""

@@ -35,26 +35,6 @@ from agrinav.runformat import RunWriter
 PARTIAL_SUFFIX = ".partial.mcap"
 
 
-class FlushingRunWriter(RunWriter):
-    """A :class:`RunWriter` whose chunk in progress can be closed and flushed on demand."""
-
-    def flush(self, fsync: bool = False) -> None:
-        """Write the open chunk and hand it to the OS (and to the disk with ``fsync``)."""
-        if self._closed:
-            return
-        self._writer.flush()  # ends the chunk in progress, flushes the file object
-        if fsync:
-            os.fsync(self._fh.fileno())
-
-    def add_metadata(self, name: str, record: Mapping[str, str]) -> None:
-        """Add a metadata record mid-file (e.g. the CRS once the first fix is known)."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in record.items()})
-
-    @property
-    def temp_path(self) -> Path:
-        return self._tmp
-
-
 def part_name(base: Path, index: int) -> Path:
     """``field.mcap`` -> ``field-0003.mcap`` for part 3."""
     suffix = base.suffix or ".mcap"
@@ -133,7 +113,7 @@ class RotatingRunLog(threading.Thread):
         self._index = next_part_index(self.base)
         self._max_queue = max_queue
         self._q: queue.SimpleQueue[tuple[str, int, Any] | None] = queue.SimpleQueue()
-        self._writer: FlushingRunWriter | None = None
+        self._writer: RunWriter | None = None
         self._opened = 0.0
         self.parts: list[Path] = []
         self._error: BaseException | None = None
@@ -170,7 +150,7 @@ class RotatingRunLog(threading.Thread):
     def _open(self) -> None:
         path = part_name(self.base, self._index)
         self._index += 1
-        self._writer = FlushingRunWriter(path, self.vehicle, self.metadata, chunk_size=256_000)
+        self._writer = RunWriter(path, self.vehicle, self.metadata, chunk_size=256_000)
         self._writer.flush(self.fsync)  # header and metadata are on disk from the start
         self._opened = time.monotonic()
         self.health.add("log_files")
