@@ -128,7 +128,9 @@ def main() -> None:
     args = ap.parse_args()
     cfg = FgConfig()
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
-          f"keyframes {cfg.keyframe_rate_hz:g} Hz, lag {cfg.lag_s:g} s")
+          f"keyframes {cfg.keyframe_rate_hz:g} Hz, lag {cfg.lag_s:g} s, marginalization "
+          f"step {cfg.marginalize_step_s:g} s, relinearize skip {cfg.relinearize_skip}, "
+          f"marginal sigma every {cfg.sigma_period_s:g} s")
     t0 = time.perf_counter()
     stream = _stream(args.scenario, args.minutes, args.seed)
     print(f"simulated {args.minutes:g} min of '{args.scenario}' and built the stream in "
@@ -142,6 +144,8 @@ def main() -> None:
           f"ratio {on['upd_p99_ms'] / 10:.2f}); resets {on['resets']}")
     print(f"  RSS {on['rss_start_mb']:.0f} MB -> {on['rss_end_mb']:.0f} MB after the window "
           f"filled: growth {on['rss_growth_mb']:+.1f} MB (target <= 50 MB)")
+    print(f"  load average after the online run {os.getloadavg()[0]:.1f} (wall-clock figures "
+          f"degrade with it; the CPU real-time factor less)")
     if args.batch_minutes > 0:
         bs = stream if args.batch_minutes == args.minutes else _stream(
             args.scenario, args.batch_minutes, args.seed)
