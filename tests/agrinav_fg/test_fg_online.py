@@ -210,3 +210,21 @@ def test_config_is_validated(make_drive):
     with pytest.raises(ConfigError):
         FgConfig(wheel_sigma_mps=math.nan)
     assert FgStreaming(StreamSetup.of(make_drive(5.0).stream), lag_s=4.0).cfg.lag_s == 4.0
+
+
+def test_marginal_sigma_at_most_every_sigma_period(make_drive):
+    d = make_drive(40.0, seed=8)
+    every = FgBackend(config=FgConfig(sigma_period_s=0.0)).run(d.stream)
+    sparse = FgBackend(config=FgConfig(sigma_period_s=5.0)).run(d.stream)
+    np.testing.assert_allclose(sparse.t_s, every.t_s)
+    np.testing.assert_allclose(sparse.pos_enu_m, every.pos_enu_m)  # a query, not a change
+    assert np.all(np.isfinite(sparse.sigma_en_m)) and np.all(sparse.sigma_en_m > 0)
+    # a new marginal at most every 5 s, the keyframes in between carry the last one
+    fresh = np.flatnonzero(np.any(np.diff(sparse.sigma_en_m, axis=0) != 0.0, axis=1)) + 1
+    fresh = np.concatenate([[0], fresh])
+    assert np.all(np.diff(sparse.t_s[fresh]) >= 5.0 - 1e-6)
+    assert len(fresh) >= (sparse.t_s[-1] - sparse.t_s[0]) / 6.0
+    # where it is computed it is the keyframe's own marginal
+    np.testing.assert_allclose(sparse.sigma_en_m[fresh], every.sigma_en_m[fresh], rtol=1e-6)
+    # ... and every keyframe computes one with period 0 (the estimate is uncertain at start)
+    assert np.all(np.any(np.diff(every.sigma_en_m[:10], axis=0) != 0.0, axis=1))
