@@ -66,12 +66,12 @@ def _sym(ch: str, i: int) -> int:
     return gtsam.symbol(ch, i)
 
 
-# Finite-value checks per record type: one dot product per vector (NaN and inf propagate);
-# these run for every record.
+# Finite-value checks per record type: one sum per vector (NaN and inf propagate); these
+# run for every record (a sum over tolist() costs a fifth of a numpy dot product on 3-vectors).
 
 def _imu_finite(m: ImuRecord) -> bool:
-    a, g = m.accel_tractor_mps2, m.gyro_tractor_radps
-    return math.isfinite(float(a @ a) + float(g @ g) + m.roll_rad + m.pitch_rad)
+    return math.isfinite(sum(m.accel_tractor_mps2.tolist()) + sum(m.gyro_tractor_radps.tolist())
+                         + m.roll_rad + m.pitch_rad)
 
 
 def _gps_finite(m: GpsPositionRecord) -> bool:
