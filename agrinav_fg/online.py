@@ -744,7 +744,9 @@ class FgStreaming:
         t_wall = time.perf_counter()
         try:
             self._smoother.update(f, op.values, op.stamps)
-            est = self._smoother.calculateEstimate()
+            # the whole window's values only when recording (the batch pass starts there);
+            # else the newest keyframe's keys one by one
+            est = self._smoother.calculateEstimate() if self._record else None
             st = self._read_state(est, op.state)
         except (RuntimeError, ValueError) as exc:
             self._recover(op, exc)
@@ -755,13 +757,22 @@ class FgStreaming:
             self.values_all.update(est)
         self.update_wall_s.append(time.perf_counter() - t_wall)
 
-    def _read_state(self, est: gtsam.Values, prior: KeyframeState) -> KeyframeState:
+    def _read_state(self, est: gtsam.Values | None, prior: KeyframeState) -> KeyframeState:
+        """The estimate of keyframe ``prior`` from ``est`` (None: from the smoother)."""
         i = prior.index
-        pose = est.atPose3(_sym("x", i))
-        vel = np.asarray(est.atVector(_sym("v", i)), dtype=float)
-        bias = est.atConstantBias(_sym("b", i)) if self._imu_seen else None
-        col = np.asarray(est.atVector(_sym("c", i)), dtype=float) \
-            if self._colored is not None else None
+        sm = self._smoother
+        if est is None:
+            pose = sm.calculateEstimatePose3(_sym("x", i))
+            vel = np.asarray(sm.calculateEstimateVector(_sym("v", i)), dtype=float)
+            bias = sm.calculateEstimateConstantBias(_sym("b", i)) if self._imu_seen else None
+            col = np.asarray(sm.calculateEstimateVector(_sym("c", i)), dtype=float) \
+                if self._colored is not None else None
+        else:
+            pose = est.atPose3(_sym("x", i))
+            vel = np.asarray(est.atVector(_sym("v", i)), dtype=float)
+            bias = est.atConstantBias(_sym("b", i)) if self._imu_seen else None
+            col = np.asarray(est.atVector(_sym("c", i)), dtype=float) \
+                if self._colored is not None else None
         if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
             raise ValueError("non-finite estimate")
         sig = self._sigma_en_m
