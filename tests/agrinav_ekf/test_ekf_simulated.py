@@ -94,9 +94,19 @@ def test_sixty_second_outage_is_bridged(sim):
     drift = err[j1] - err[j0]
     print(f"60 s outage: horizontal error {err[j0]:.2f} m at its start, {err[j1]:.2f} m at "
           f"its end (drift {drift:.2f} m over {traj.t_s[j1] - traj.t_s[j0]:.0f} s)")
-    assert err[j1] < 15.0
     # the filter's sigma grows through the outage and says so
     assert traj.sigma_en_m[j1].max() > traj.sigma_en_m[j0].max()
+    # the drift depends on the run's accelerometer and gyro errors: judged over three
+    # drives (one lucky seed once passed a front end that drifted 70-130 m on others)
+    ends = [err[j1]]
+    for seed in (1, 5):
+        c = sim(duration_s=300.0, seed=seed, outages=((150.0, 60.0),))
+        tr = EkfBackend().run(c.stream)
+        p, _ = c.truth_at(tr.t_s)
+        k = np.searchsorted(tr.t_s, 209.9)
+        ends.append(float(np.hypot(*(tr.pos_enu_m[k, :2] - p[k, :2]))))
+    print(f"60 s outage, end errors over seeds 3, 1, 5: {np.round(ends, 1)} m")
+    assert np.mean(ends) < 25.0 and max(ends) < 40.0
 
 
 def test_rts_pass_reduces_error(sim):
