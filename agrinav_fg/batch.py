@@ -77,7 +77,7 @@ class FgBackend:
     Args:
         batch: False: run the fixed-lag smoother over the run and return the at-time
             estimate of every keyframe; True: then smooth the same factors over the whole run
-            (Levenberg-Marquardt started from the fixed-lag estimates).
+            (Gauss-Newton with step halving started from the fixed-lag estimates).
         lag_s: fixed-lag window, s (None: ``config.lag_s``).
         config: tunables.
     """

@@ -91,7 +91,7 @@ class FgConfig:
         sigma_period_s: ... at most every this many seconds (s; 0: every keyframe); the
             keyframes in between report the last one. The marginal is the costliest query
             of an update.
-        batch_max_iterations: Levenberg-Marquardt iterations of the batch pass.
+        batch_max_iterations: Gauss-Newton iterations of the batch pass.
     """
 
     keyframe_rate_hz: float = 1.0

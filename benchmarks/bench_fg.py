@@ -150,7 +150,7 @@ def main() -> None:
         bs = stream if args.batch_minutes == args.minutes else _stream(
             args.scenario, args.batch_minutes, args.seed)
         b = bench_batch(bs, cfg)
-        print(f"batch (fixed-lag pass + Levenberg-Marquardt over the whole run): "
+        print(f"batch (fixed-lag pass + Gauss-Newton over the whole run): "
               f"{b['span_s']:.0f} s of data in {b['wall_s']:.1f} s "
               f"({b['span_s'] / b['wall_s']:.0f}x real time), {b['iterations']} iterations")
     if not args.no_kitti:
