@@ -58,8 +58,18 @@ class FgConfig:
             and velocity sigmas grow with the turn rate times this.
         wheel_sigma_mps, radar_sigma_mps: forward speed sigmas, m/s.
         speed_huber_k: Huber threshold on speed residuals (sigmas).
-        speed_scale_sigma: relative sigma of wheel slip / radar scale errors (a speed's sigma
-            is hypot(base, speed_scale_sigma * speed)).
+        speed_scale_states: per keyframe a key ``s_k`` = [wheel factor, radar factor]
+            (dimensionless) that multiplies the wheel (slip: it over-reads 2-10 % in the
+            field) and the radar (scale error) readings in the speed rows, a random walk
+            between keyframes. The radar ties the wheel factor, GPS velocity the radar's.
+            False: no states, speeds weighted by speed_scale_sigma alone.
+        wheel_scale_prior_sigma, radar_scale_prior_sigma: prior sigmas of the factors
+            around 1 at the first keyframe.
+        wheel_scale_rw_per_rths, radar_scale_rw_per_rths: their random walks, per sqrt(s)
+            (slip changes with the soil within tens of seconds; the radar scale hardly).
+        speed_scale_sigma: relative sigma of speed errors proportional to speed that the
+            states leave (a speed's sigma is hypot(base, speed_scale_sigma * speed)); about
+            0.1 without the states.
         radar_scale_sigma: the same for the radar (None: speed_scale_sigma).
         nhc_lateral_sigma_mps, nhc_vertical_sigma_mps: non-holonomic constraint, m/s.
         mag_sigma_rad: calibrated magnetometer heading sigma, rad.
@@ -125,7 +135,12 @@ class FgConfig:
     wheel_sigma_mps: float = 0.25
     radar_sigma_mps: float = 0.15
     speed_huber_k: float = 1.5
-    speed_scale_sigma: float = 0.1
+    speed_scale_states: bool = True
+    wheel_scale_prior_sigma: float = 0.1
+    radar_scale_prior_sigma: float = 0.03
+    wheel_scale_rw_per_rths: float = 3e-3
+    radar_scale_rw_per_rths: float = 1e-4
+    speed_scale_sigma: float = 0.02
     radar_scale_sigma: float | None = None
     nhc_lateral_sigma_mps: float = 0.1
     nhc_vertical_sigma_mps: float = 0.1

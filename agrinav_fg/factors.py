@@ -63,27 +63,44 @@ def gps_position_residual(rot: np.ndarray, pos_m: np.ndarray, colored: np.ndarra
 
 
 def body_velocity_residual(rot: np.ndarray, vel_enu_mps: np.ndarray, omega_term: np.ndarray,
-                           rows: Sequence[int], meas: np.ndarray, jac: bool = True):
+                           rows: Sequence[int], meas: np.ndarray, jac: bool = True,
+                           scale: np.ndarray | None = None,
+                           scale_index: Sequence[int] | None = None):
     """Tractor-origin velocity in tractor axes, selected rows (eq. 6-7 inverted; NHC).
 
     ``u = R^T v + omega_term`` where ``omega_term = omega x (-r_imu)`` moves the IMU-point
     velocity to the tractor origin (omega measured, tractor axes). A row may repeat (wheel
-    and radar both measure row 0).
+    and radar both measure row 0). With speed-scale states, row i's measurement is
+    ``scale[scale_index[i]] * meas[i]`` (a wheel reading times its slip factor, a radar
+    reading times its scale factor; ``scale_index[i] < 0``: unscaled, e.g. the NHC rows).
 
     Args:
         rot: (3, 3) tractor-to-ENU rotation.  vel_enu_mps: (3,) ENU velocity, m/s.
         omega_term: (3,) m/s.  rows: measured tractor axes (0 forward, 1 left, 2 up).
         meas: (len(rows),) measured body velocities, m/s.
-    Returns: residual, and Jacobians w.r.t. the pose (k, 6) and the velocity (k, 3).
+        scale: (m,) speed-scale states (dimensionless, 1: exact), or None.
+        scale_index: (len(rows),) which scale multiplies each row (-1: none).
+    Returns: residual, and Jacobians w.r.t. the pose (k, 6) and the velocity (k, 3), and
+    with ``scale`` the scale (k, m).
     """
     rt = rot.T
     u0 = rt @ vel_enu_mps
-    r = (u0 + omega_term)[rows] - meas
+    zs = meas
+    if scale is not None:
+        idx = np.asarray(scale_index, dtype=np.intp)
+        k = np.where(idx >= 0, scale[np.maximum(idx, 0)], 1.0)
+        zs = k * meas
+    r = (u0 + omega_term)[rows] - zs
     if not jac:
-        return r, None, None
+        return (r, None, None) if scale is None else (r, None, None, None)
     h_pose = np.zeros((len(rows), 6))
     h_pose[:, :3] = skew(u0)[rows]
-    return r, h_pose, rt[rows]
+    if scale is None:
+        return r, h_pose, rt[rows]
+    h_s = np.zeros((len(rows), scale.shape[0]))
+    used = np.flatnonzero(idx >= 0)
+    h_s[used, idx[used]] = -meas[used]
+    return r, h_pose, rt[rows], h_s
 
 
 def heading_of(rot: np.ndarray) -> float:
@@ -201,24 +218,55 @@ def gps_position_factor(x_key: int, c_key: int | None, lever_m: np.ndarray, c_e:
 
 def body_velocity_factor(x_key: int, v_key: int, omega_term: np.ndarray,
                          rows: Sequence[int], meas: np.ndarray, sigmas: np.ndarray,
-                         huber_k: float | None) -> gtsam.CustomFactor:
-    """Forward speeds and the non-holonomic constraint on (pose, velocity) of one keyframe;
+                         huber_k: float | None, s_key: int | None = None,
+                         scale_index: Sequence[int] | None = None) -> gtsam.CustomFactor:
+    """Forward speeds and the non-holonomic constraint on (pose, velocity) of one keyframe,
+    and the keyframe's speed-scale states ``s_key`` when given (``scale_index`` per row);
     see body_velocity_residual."""
     om = np.asarray(omega_term, dtype=float).copy()
     z = np.atleast_1d(np.asarray(meas, dtype=float)).copy()
     rows_a = np.asarray(rows, dtype=np.intp)
     noise = _robust(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=float)), huber_k)
+    if s_key is None:
+        def err(this, values, H):  # noqa: N803
+            rot = values.atPose3(x_key).rotation().matrix()
+            r, hp, hv = body_velocity_residual(rot, values.atVector(v_key), om, rows_a, z,
+                                               H is not None)
+            if H is not None:
+                H[0] = hp
+                H[1] = hv
+            return r
 
-    def err(this, values, H):  # noqa: N803
+        return gtsam.CustomFactor(noise, [x_key, v_key], err)
+    idx = np.asarray(scale_index, dtype=np.intp).copy()
+
+    def err_s(this, values, H):  # noqa: N803
         rot = values.atPose3(x_key).rotation().matrix()
-        r, hp, hv = body_velocity_residual(rot, values.atVector(v_key), om, rows_a, z,
-                                           H is not None)
+        r, hp, hv, hs = body_velocity_residual(rot, values.atVector(v_key), om, rows_a, z,
+                                               H is not None, values.atVector(s_key), idx)
         if H is not None:
             H[0] = hp
             H[1] = hv
+            H[2] = hs
         return r
 
-    return gtsam.CustomFactor(noise, [x_key, v_key], err)
+    return gtsam.CustomFactor(noise, [x_key, v_key, s_key], err_s)
+
+
+def speed_scale_between_factor(s_i_key: int, s_j_key: int,
+                               sigmas: np.ndarray) -> gtsam.LinearContainerFactor:
+    """Speed-scale random walk ``s_j - s_i ~ N(0, diag(sigmas^2))`` between keyframes.
+
+    Linear, so held as a whitened JacobianFactor (evaluated in C++, as the colored-noise
+    transition)."""
+    w = 1.0 / np.asarray(sigmas, dtype=float)
+    n = w.shape[0]
+    jf = gtsam.JacobianFactor(s_i_key, -np.diag(w), s_j_key, np.diag(w), np.zeros(n),
+                              gtsam.noiseModel.Unit.Create(n))
+    lin = gtsam.Values()
+    lin.insert(s_i_key, np.zeros(n))
+    lin.insert(s_j_key, np.zeros(n))
+    return gtsam.LinearContainerFactor(jf, lin)
 
 
 def heading_factor(x_key: int, meas_rad: float, sigma_rad: float,

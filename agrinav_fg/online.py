@@ -6,17 +6,18 @@ Keyframes are created at GPS epochs and on a fixed schedule between them (FgConf
 - ``x_k`` Pose3: tractor axes at the IMU point (see ``agrinav_fg.factors``),
 - ``v_k`` ENU velocity of the IMU point, m/s,
 - ``b_k`` IMU biases (IMU runs only),
-- ``c_k`` the receiver's colored-noise states, East and North stacked (when enabled).
+- ``c_k`` the receiver's colored-noise states, East and North stacked (when enabled),
+- ``s_k`` speed-scale factors [wheel, radar] (FgConfig ``speed_scale_states``).
 
 Factors: CombinedImuFactor between keyframes (or a constant-velocity model when there is no
 IMU or it went silent), the colored-noise transition (exact Phi, Qd; a linear container
 factor), a roll/pitch attitude factor, one body-velocity factor per keyframe holding the
 non-holonomic constraint and the wheel and radar speeds (each a line fitted to the samples
-since the last keyframe, read at the keyframe; sigma grows with speed for slip and scale
-errors), GPS position with the antenna lever arm, GPS velocity and course at ``t - delay``
-(interpolated between the bracketing keyframes; sigma grows with the turn rate times the
-delay's uncertainty), and the magnetometer heading. Robust (Huber) noise on GPS position,
-velocity and course, speeds and magnetometer.
+since the last keyframe, read at the keyframe, times its scale factor in ``s_k``; the factors
+are a random walk between keyframes), GPS position with the antenna lever arm, GPS velocity
+and course at ``t - delay`` (interpolated between the bracketing keyframes; sigma grows with
+the turn rate times the delay's uncertainty), and the magnetometer heading. Robust (Huber)
+noise on GPS position, velocity and course, speeds and magnetometer.
 
 The smoother is GTSAM's ``IncrementalFixedLagSmoother``: every new key is given its
 keyframe's timestamp, so keys leave the window together with the factors that hold them.
@@ -108,6 +109,7 @@ class KeyframeState:
     colored: np.ndarray | None
     omega_radps: np.ndarray
     sigma_en_m: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    speed_scale: np.ndarray | None = None  # [wheel, radar] factors (dimensionless)
 
 
 @dataclass
@@ -152,6 +154,8 @@ def _isam_params(cfg: FgConfig, colored_dim: int) -> gtsam.ISAM2Params:
                               + [cfg.relinearize_gyro_bias_radps] * 3)))
     if colored_dim:
         thr.insert(("c", np.full(colored_dim, 1e9)))
+    if cfg.speed_scale_states:
+        thr.insert(("s", np.full(2, 1e9)))  # the speed factors are linear in the scales
     p.setRelinearizeThreshold(thr)
     p.relinearizeSkip = cfg.relinearize_skip
     p.findUnusedFactorSlots = True  # reuse slots of marginalized factors: flat memory
@@ -495,7 +499,7 @@ class FgStreaming:
 
     def _start_chain(self, t: float, pose: gtsam.Pose3, vel: np.ndarray,
                      bias: gtsam.imuBias.ConstantBias | None, colored: np.ndarray | None,
-                     psi_sigma: float | None) -> None:
+                     psi_sigma: float | None, speed_scale: np.ndarray | None = None) -> None:
         """First keyframe of a (new) smoother with priors on every key."""
         cfg = self.cfg
         self._smoother = gtsam.IncrementalFixedLagSmoother(
@@ -537,9 +541,16 @@ class FgStreaming:
                 self._colored.stationary_covariance())))
             vals.insert(ck, colored)
             stamps[ck] = ts
+        if cfg.speed_scale_states:
+            speed_scale = np.ones(2) if speed_scale is None else speed_scale
+            sk = _sym("s", i)
+            f.add(gtsam.PriorFactorVector(sk, speed_scale, gtsam.noiseModel.Diagonal.Sigmas(
+                np.array([cfg.wheel_scale_prior_sigma, cfg.radar_scale_prior_sigma]))))
+            vals.insert(sk, speed_scale)
+            stamps[sk] = ts
         omega = np.asarray(self._imu_last.gyro_tractor_radps, dtype=float) \
             if self._imu_last is not None else np.zeros(3)
-        st = KeyframeState(i, t, pose, vel, bias, colored, omega)
+        st = KeyframeState(i, t, pose, vel, bias, colored, omega, speed_scale=speed_scale)
         self._add_unary(f, st)
         self._open = _Open(i, t, f, vals, stamps, st)
         self._begin_interval(st)
@@ -575,13 +586,16 @@ class FgStreaming:
                                             gtsam.noiseModel.Isotropic.Sigma(
                                                 2, cfg.level_sigma_rad),
                                             gtsam.Unit3(np.array([0.0, 0.0, 1.0]))))
-        rows, meas, sig = self._speed_rows(st.t_s)
+        rows, meas, sig, which = self._speed_rows(st.t_s)
+        n_speed = len(rows)
         rows += [1, 2]
         meas += [0.0, 0.0]
         sig += [cfg.nhc_lateral_sigma_mps, cfg.nhc_vertical_sigma_mps]
+        scaled = st.speed_scale is not None and n_speed > 0
         f.add(fac.body_velocity_factor(
             xs, vs, _cross(st.omega_radps, -self._r_imu), rows, np.array(meas),
-            np.array(sig), cfg.speed_huber_k if len(rows) > 2 else None))
+            np.array(sig), cfg.speed_huber_k if n_speed else None,
+            _sym("s", st.index) if scaled else None, which + [-1, -1] if scaled else None))
         if self._mag is not None and abs(self._mag[0] - st.t_s) <= 0.5 * cfg.keyframe_period_s:
             f.add(fac.heading_factor(xs, self._mag[1], cfg.mag_sigma_rad, cfg.mag_huber_k))
             self._mag = None
@@ -640,10 +654,18 @@ class FgStreaming:
             colored = phi @ prev.colored
             vals.insert(cj, colored)
             stamps[cj] = ts
+        scale = prev.speed_scale
+        if scale is not None:
+            sd = math.sqrt(max(dt, 1e-3))
+            f.add(fac.speed_scale_between_factor(
+                _sym("s", i), _sym("s", j),
+                np.array([cfg.wheel_scale_rw_per_rths * sd, cfg.radar_scale_rw_per_rths * sd])))
+            vals.insert(_sym("s", j), scale)
+            stamps[_sym("s", j)] = ts
         imu = self._imu_last
         omega = np.asarray(imu.gyro_tractor_radps, dtype=float) if (
             imu is not None and t - imu.t_s <= cfg.imu_max_gap_s) else np.zeros(3)
-        st = KeyframeState(j, t, pose, vel, bias, colored, omega)
+        st = KeyframeState(j, t, pose, vel, bias, colored, omega, speed_scale=scale)
         self._add_unary(f, st)
         self._open = _Open(j, t, f, vals, stamps, st)
         still = []
@@ -655,12 +677,14 @@ class FgStreaming:
         self._delayed = still
         self._begin_interval(st)
 
-    def _speed_rows(self, t: float) -> tuple[list[int], list[float], list[float]]:
+    def _speed_rows(self, t: float) -> tuple[list[int], list[float], list[float], list[int]]:
         """Forward-speed rows for a keyframe at ``t``: per sensor, the samples since the last
-        keyframe fitted by a line and read at ``t`` (no half-interval lag); consumed."""
+        keyframe fitted by a line and read at ``t`` (no half-interval lag); consumed. Returns
+        rows, speeds (m/s), sigmas (m/s) and each row's speed-scale index (0 wheel, 1 radar)."""
         rows: list[int] = []
         meas: list[float] = []
         sig: list[float] = []
+        which: list[int] = []
         for src, samples in self._speed_acc.items():
             if not samples:
                 continue
@@ -674,6 +698,7 @@ class FgStreaming:
                 v += slope * (t - float(ts.mean()))
             rows.append(0)
             meas.append(v)
+            which.append(0 if src is SpeedSource.WHEEL else 1)
             base = self.cfg.wheel_sigma_mps if src is SpeedSource.WHEEL \
                 else self.cfg.radar_sigma_mps
             # slip and radar scale errors are proportional to speed and slow: weight them
@@ -682,7 +707,7 @@ class FgStreaming:
                 self.cfg.radar_scale_sigma is None else self.cfg.radar_scale_sigma
             sig.append(math.hypot(base, scale * v))
         self._speed_acc = {}
-        return rows, meas, sig
+        return rows, meas, sig, which
 
     def _delayed_factor(self, d: _Delayed, into: gtsam.NonlinearFactorGraph,
                         pending: tuple[KeyframeState, KeyframeState] | None = None) -> None:
@@ -767,12 +792,16 @@ class FgStreaming:
             bias = sm.calculateEstimateConstantBias(_sym("b", i)) if self._imu_seen else None
             col = np.asarray(sm.calculateEstimateVector(_sym("c", i)), dtype=float) \
                 if self._colored is not None else None
+            scale = np.asarray(sm.calculateEstimateVector(_sym("s", i)), dtype=float) \
+                if prior.speed_scale is not None else None
         else:
             pose = est.atPose3(_sym("x", i))
             vel = np.asarray(est.atVector(_sym("v", i)), dtype=float)
             bias = est.atConstantBias(_sym("b", i)) if self._imu_seen else None
             col = np.asarray(est.atVector(_sym("c", i)), dtype=float) \
                 if self._colored is not None else None
+            scale = np.asarray(est.atVector(_sym("s", i)), dtype=float) \
+                if prior.speed_scale is not None else None
         if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
             raise ValueError("non-finite estimate")
         sig = self._sigma_en_m
@@ -783,7 +812,7 @@ class FgStreaming:
             c_enu = r @ cov[3:, 3:] @ r.T
             sig = np.sqrt(np.maximum(np.diag(c_enu)[:2], 0.0))
             self._sigma_en_m, self._sigma_t_s = sig, prior.t_s
-        return KeyframeState(i, prior.t_s, pose, vel, bias, col, prior.omega_radps, sig)
+        return KeyframeState(i, prior.t_s, pose, vel, bias, col, prior.omega_radps, sig, scale)
 
     def _commit(self, st: KeyframeState, factors: gtsam.NonlinearFactorGraph) -> None:
         if self._record:
@@ -796,6 +825,8 @@ class FgStreaming:
                 self.values_all.insert(_sym("b", i), st.bias)
             if st.colored is not None:
                 self.values_all.insert(_sym("c", i), st.colored)
+            if st.speed_scale is not None:
+                self.values_all.insert(_sym("s", i), st.speed_scale)
             self.keyframes_all.append(st)
         self._last = st
         self._window.append((st.t_s, st))
@@ -821,7 +852,8 @@ class FgStreaming:
             return
         try:
             self._start_chain(base.t_s, base.pose, base.vel_enu_mps, base.bias, base.colored,
-                              psi_sigma=self.cfg.init_heading_sigma_rad)
+                              psi_sigma=self.cfg.init_heading_sigma_rad,
+                              speed_scale=base.speed_scale)
             self._flush_reset()
         except (RuntimeError, ValueError):
             self._reset_state()

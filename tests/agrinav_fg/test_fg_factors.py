@@ -288,3 +288,56 @@ def test_tiny_graph_cv_motion():
     # the optimum of [p1 - p0 - v0 dt, v1 - v0] with no other velocity info: v0 = v1 = 2
     np.testing.assert_allclose(res.atVector(V[0])[0], 2.0, atol=1e-3)
     np.testing.assert_allclose(res.atVector(V[1])[0], 2.0, atol=1e-3)
+
+
+S = [gtsam.symbol("s", i) for i in range(4)]
+
+
+def test_scaled_body_velocity_jacobians(rng):
+    # wheel and radar rows scaled by their factors, NHC rows unscaled
+    for rows, which in (((0,), (1,)), ((0, 0, 1, 2), (0, 1, -1, -1)), ((1, 2), (-1, -1))):
+        v = gtsam.Values()
+        v.insert(X[1], _pose(rng))
+        v.insert(V[1], rng.normal(0, 3, 3))
+        v.insert(S[1], rng.uniform(0.9, 1.1, 2))
+        z = rng.normal(0, 3, len(rows))
+        f = fac.body_velocity_factor(X[1], V[1], rng.normal(0, 0.1, 3), rows, z,
+                                     np.full(len(rows), 0.2), None, S[1], which)
+        check(f, v)
+
+
+def test_scaled_speed_residual_values():
+    rot = np.eye(3)
+    r, _, _, hs = fac.body_velocity_residual(rot, np.array([3.0, 0.0, 0.0]), np.zeros(3),
+                                             np.array([0, 0, 1]), np.array([3.3, 2.9, 0.0]),
+                                             True, np.array([0.9, 1.05]), [0, 1, -1])
+    np.testing.assert_allclose(r, [3.0 - 0.9 * 3.3, 3.0 - 1.05 * 2.9, 0.0])
+    np.testing.assert_allclose(hs, [[-3.3, 0.0], [0.0, -2.9], [0.0, 0.0]])
+
+
+def test_speed_scale_random_walk_and_slip_on_a_tiny_graph():
+    # a known forward speed of 3 m/s read by a wheel 10 % high and a radar 1 % high: the
+    # scale states of two keyframes linked by the random walk take 1/1.1 and 1/1.01
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    for k in range(2):
+        g.add(gtsam.PriorFactorPose3(X[k], gtsam.Pose3(),
+                                     gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))
+        g.add(gtsam.PriorFactorVector(V[k], np.array([3.0, 0.0, 0.0]),
+                                      gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)))
+        g.add(fac.body_velocity_factor(X[k], V[k], np.zeros(3), (0, 0), np.array([3.3, 3.03]),
+                                       np.array([0.05, 0.05]), None, S[k], (0, 1)))
+        v.insert(X[k], gtsam.Pose3())
+        v.insert(V[k], np.array([3.0, 0.0, 0.0]))
+        v.insert(S[k], np.ones(2))
+    g.add(gtsam.PriorFactorVector(S[0], np.ones(2), gtsam.noiseModel.Isotropic.Sigma(2, 1.0)))
+    g.add(fac.speed_scale_between_factor(S[0], S[1], np.array([1e-3, 1e-3])))
+    out = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
+    for k in range(2):
+        np.testing.assert_allclose(out.atVector(S[k]), [1 / 1.1, 1 / 1.01], atol=1e-3)
+    # the random walk factor itself: zero at equal states, whitened by its sigmas
+    e = gtsam.Values()
+    e.insert(S[0], np.array([1.0, 1.0]))
+    e.insert(S[1], np.array([1.002, 1.0]))
+    f = fac.speed_scale_between_factor(S[0], S[1], np.array([1e-3, 1e-3]))
+    assert f.error(e) == pytest.approx(0.5 * 2.0 ** 2, rel=1e-9)

@@ -168,12 +168,13 @@ def test_window_keys_and_timestamps_stay_consistent(drive_120):
     est = eng._smoother.calculateEstimate()
     stamps = eng._smoother.timestamps()
     keys = set(est.keys())
-    assert keys == set(stamps.keys())  # every key (pose, velocity, bias, colored) stamped
+    # every key (pose, velocity, bias, colored, speed scales) stamped
+    assert keys == set(stamps.keys())
     newest = max(stamps.values())
     assert min(stamps.values()) >= newest - cfg.lag_s - cfg.marginalize_step_s - 1e-9
     chars = {chr(gtsam.Symbol(k).chr()) for k in keys}
-    assert chars == {"x", "v", "b", "c"}
-    assert len(keys) <= 4 * (cfg.lag_s + cfg.marginalize_step_s + 1.0) * cfg.keyframe_rate_hz
+    assert chars == {"x", "v", "b", "c", "s"}
+    assert len(keys) <= 5 * (cfg.lag_s + cfg.marginalize_step_s + 1.0) * cfg.keyframe_rate_hz
 
 
 def test_start_up_heading_from_magnetometer(make_drive):
