@@ -51,7 +51,9 @@ class FgConfig:
             (their Qd is nearly rank one over a short step).
 
     Velocity and heading:
-        gps_vel_sigma_mps: GPS East/North velocity sigma, m/s.
+        gps_vel_sigma_mps: GPS East/North velocity sigma, m/s (0.1: the receiver's 0.08 m/s
+            speed sigma, rounded up; 0.3 left the radar scale and wheel slip states
+            loosely tied and the field drives up to 0.7 m worse in relative CEP95).
         course_sigma_rad: GPS course heading sigma, rad (None: the receiver's).
         course_min_speed_mps: course is used above this GPS speed, m/s.
         course_delay_sigma_s: uncertainty of the stream's GPS velocity delay, s; the course
@@ -128,7 +130,7 @@ class FgConfig:
     gps_max_age_s: float = 1.5
     colored_eig_floor: float = 1e-7
 
-    gps_vel_sigma_mps: float = 0.3
+    gps_vel_sigma_mps: float = 0.1
     course_sigma_rad: float | None = None
     course_min_speed_mps: float = 1.0
     course_delay_sigma_s: float = 0.4
