@@ -4,7 +4,6 @@ that match what the service sent (Debian packages gpsd and gpsd-clients; skipped
 from __future__ import annotations
 
 import datetime
-import importlib.util
 import json
 import shutil
 import socket
@@ -13,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import online_helpers as helpers
 
 from agrinav.frames import enu_to_geodetic
 from agrinav.online.outputs import parse_output
@@ -27,21 +27,13 @@ pytestmark = pytest.mark.skipif(
     reason="gpsd and gpspipe not installed (Debian packages gpsd, gpsd-clients)")
 
 
-def _support():
-    path = Path(__file__).with_name("test_online_support.py")
-    spec = importlib.util.spec_from_file_location("_online_support", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def _tpv_t_ns(text: str) -> int:
     d = datetime.datetime.strptime(text, "%Y-%m-%dT%H:%M:%S.%fZ").replace(tzinfo=datetime.UTC)
     return int(round(d.timestamp() * 1000)) * 1_000_000
 
 
 def test_gpsd_reads_our_nmea_and_reports_matching_tpv(tmp_path: Path):
-    sup = _support()
+    sup = helpers
     in_port = sup.free_port(socket.SOCK_DGRAM)
     gpsd_port = sup.free_port()
     cfg = OnlineConfig(sources=(parse_source(f"json+udp://127.0.0.1:{in_port}"),),

@@ -19,7 +19,7 @@ from agrinav.online.log import RotatingRunLog, next_part_index, part_name, recov
 from agrinav.runformat import read_run
 
 REPO = Path(__file__).resolve().parents[2]
-SUPPORT = Path(__file__).with_name("test_online_support.py")
+SUPPORT = Path(__file__).resolve().parent.parent / "support" / "online_helpers.py"
 T_NS = 1_765_620_000_000_000_000
 
 

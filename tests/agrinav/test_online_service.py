@@ -4,7 +4,6 @@ through a GPS outage, implement point, TCP clients, dropouts and recovery, statu
 from __future__ import annotations
 
 import datetime
-import importlib.util
 import io
 import json
 import math
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import online_helpers as helpers
 
 from agrinav.errors import InputError
 from agrinav.frames import enu_to_geodetic
@@ -28,18 +28,6 @@ from agrinav.online.service import (
     run_online,
 )
 from agrinav.online.sources import InputMessage, parse_source
-
-_SUPPORT = None
-
-
-def sup():
-    global _SUPPORT
-    if _SUPPORT is None:
-        path = Path(__file__).with_name("test_online_support.py")
-        spec = importlib.util.spec_from_file_location("_online_support", path)
-        _SUPPORT = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(_SUPPORT)
-    return _SUPPORT
 
 
 def _msg(t_ns: int, topic: str = "/imu") -> InputMessage:
@@ -70,7 +58,7 @@ def _config(run: Path, udp_port: int, **kw) -> OnlineConfig:
     return OnlineConfig(sources=(parse_source(f"replay:{run}"),),
                         outputs=(parse_output(f"udp://127.0.0.1:{udp_port}"),),
                         replay_rate=kw.pop("replay_rate", 0.0), quiet=True,
-                        crs=sup().CRS, **kw)
+                        crs=helpers.CRS, **kw)
 
 
 def _gga_rows(lines: list[str]) -> list[list[str]]:
@@ -78,13 +66,13 @@ def _gga_rows(lines: list[str]) -> list[list[str]]:
 
 
 def test_replay_to_udp_quality_six_through_a_gps_outage(tmp_path: Path):
-    run = sup().make_run(tmp_path / "r.mcap", duration_s=12.0, outage=(4.0, 8.0))
-    sock, port = sup().udp_listener()
+    run = helpers.make_run(tmp_path / "r.mcap", duration_s=12.0, outage=(4.0, 8.0))
+    sock, port = helpers.udp_listener()
     sent = []
     try:
-        svc = OnlineService(_config(run, port), sup().follower_factory,
+        svc = OnlineService(_config(run, port), helpers.follower_factory,
                             on_output=lambda f, e: sent.append((f, e))).start()
-        lines = sup().collect_udp(sock, svc.done.is_set)
+        lines = helpers.collect_udp(sock, svc.done.is_set)
         summary = svc.close()
     finally:
         sock.close()
@@ -94,7 +82,7 @@ def test_replay_to_udp_quality_six_through_a_gps_outage(tmp_path: Path):
     assert 115 <= len(sent) <= 121 and h.outputs == len(sent)
     gga = _gga_rows(lines)
     assert len(gga) == len(sent)
-    t_s = np.array([(f.t_ns - sup().T0_NS) * 1e-9 for f, _ in sent])
+    t_s = np.array([(f.t_ns - helpers.T0_NS) * 1e-9 for f, _ in sent])
     np.testing.assert_allclose(np.diff(t_s), 0.1, atol=0.011)
     quality = np.array([int(r[6]) for r in gga])
     gap = (t_s > 5.6) & (t_s < 8.0)  # last fix at 3 s; the double says DR after 1.5 s
@@ -108,7 +96,7 @@ def test_replay_to_udp_quality_six_through_a_gps_outage(tmp_path: Path):
     fix, vel, report = parse_nmea_lines(lines)
     assert report.total_skipped == 0 and len(fix) == len(sent)
     est = np.array([e.pos_enu_m for _, e in sent])
-    geo = enu_to_geodetic(est, sup().CRS)
+    geo = enu_to_geodetic(est, helpers.CRS)
     np.testing.assert_allclose(fix["latitude_deg"], geo[:, 0], atol=1e-8)
     np.testing.assert_allclose(fix["longitude_deg"], geo[:, 1], atol=1e-8)
     np.testing.assert_allclose(vel["course_deg"], 90.0, atol=0.01)
@@ -118,15 +106,15 @@ def test_replay_to_udp_quality_six_through_a_gps_outage(tmp_path: Path):
 def test_implement_point_is_the_working_point(tmp_path: Path):
     from agrinav.implement import working_point_enu
 
-    run = sup().make_run(tmp_path / "r.mcap", duration_s=3.0, hitch=True)
+    run = helpers.make_run(tmp_path / "r.mcap", duration_s=3.0, hitch=True)
     sent = []
-    cfg = _config(run, sup().free_port(socket.SOCK_DGRAM), point=OutputPoint.IMPLEMENT)
-    run_online(cfg, sup().follower_factory, on_output=lambda f, e: sent.append((f, e)))
+    cfg = _config(run, helpers.free_port(socket.SOCK_DGRAM), point=OutputPoint.IMPLEMENT)
+    run_online(cfg, helpers.follower_factory, on_output=lambda f, e: sent.append((f, e)))
     assert len(sent) > 20
     f, e = sent[-1]
     want = working_point_enu(e.pos_enu_m[None], np.array([e.heading_rad]), np.array([0.1]),
                              cfg.vehicle.hitch)[0]
-    geo = enu_to_geodetic(want, sup().CRS)
+    geo = enu_to_geodetic(want, helpers.CRS)
     assert math.isclose(f.lat_deg, geo[0], abs_tol=1e-9)
     assert math.isclose(f.lon_deg, geo[1], abs_tol=1e-9)
     # the implement trails the tractor (driving East): West of the origin by > 4 m
@@ -135,12 +123,12 @@ def test_implement_point_is_the_working_point(tmp_path: Path):
 
 
 def test_live_json_to_tcp_clients_with_dropout_and_recovery():
-    port_in = sup().free_port(socket.SOCK_DGRAM)
+    port_in = helpers.free_port(socket.SOCK_DGRAM)
     cfg = OnlineConfig(sources=(parse_source(f"json+udp://127.0.0.1:{port_in}"),),
                        outputs=(parse_output("tcp://127.0.0.1:0"),), reorder_s=0.02,
-                       quiet=True, crs=sup().CRS, stale_after_s=0.4)
+                       quiet=True, crs=helpers.CRS, stale_after_s=0.4)
     status = io.StringIO()
-    svc = OnlineService(cfg, sup().follower_factory, status_stream=status).start()
+    svc = OnlineService(cfg, helpers.follower_factory, status_stream=status).start()
     assert svc.outputs.tcp_addresses[0][0] == "127.0.0.1"
     client = socket.create_connection(svc.outputs.tcp_addresses[0], timeout=5)
     client.setblocking(False)
@@ -162,7 +150,7 @@ def test_live_json_to_tcp_clients_with_dropout_and_recovery():
             if imu:
                 send("/imu", accel_mps2=[0, 0, 9.81], gyro_radps=[0, 0, 0])
                 if k % 50 == 0:
-                    send("/gps/fix", latitude_deg=sup().LAT0, longitude_deg=sup().LON0,
+                    send("/gps/fix", latitude_deg=helpers.LAT0, longitude_deg=helpers.LON0,
                          altitude_m=20.0, fix_quality=2, satellites=10, hdop=0.8)
                 k += 1
             try:
@@ -198,21 +186,21 @@ def test_live_json_to_tcp_clients_with_dropout_and_recovery():
     assert {r[6] for r in gga} == {"2"}  # the receiver's DGPS carried through
     fix, _, rep = parse_nmea_lines(text.splitlines(),
                                    date=datetime.datetime.now(datetime.UTC).date())
-    np.testing.assert_allclose(fix["latitude_deg"], sup().LAT0, atol=1e-8)
+    np.testing.assert_allclose(fix["latitude_deg"], helpers.LAT0, atol=1e-8)
 
 
 def test_no_frame_until_the_first_fix_without_crs(tmp_path: Path):
-    run = sup().make_run(tmp_path / "r.mcap", duration_s=3.0)
+    run = helpers.make_run(tmp_path / "r.mcap", duration_s=3.0)
     made = []
 
     def factory(setup, config):
         made.append(setup)
-        return sup().FollowerPipeline(setup)
+        return helpers.FollowerPipeline(setup)
 
     cfg = OnlineConfig(sources=(parse_source(f"replay:{run}"),), replay_rate=0.0, quiet=True)
     summary = run_online(cfg, factory)
     assert len(made) == 1 and made[0].crs == "EPSG:32634"
-    assert made[0].t0_ns == sup().T0_NS
+    assert made[0].t0_ns == helpers.T0_NS
     assert summary.health.processed == summary.health.received
 
 
@@ -237,7 +225,7 @@ def test_a_port_in_use_is_an_input_error():
         cfg = OnlineConfig(sources=(parse_source("json+udp://127.0.0.1:0"),),
                            outputs=(parse_output(f"tcp://127.0.0.1:{port}"),), quiet=True)
         with pytest.raises(InputError, match="cannot listen"):
-            OnlineService(cfg, sup().follower_factory).start()
+            OnlineService(cfg, helpers.follower_factory).start()
 
 
 class _Keyframes:
@@ -246,7 +234,7 @@ class _Keyframes:
     name = "keyframes"
 
     def __init__(self, setup, config=None):
-        self.inner = sup().FollowerPipeline(setup)
+        self.inner = helpers.FollowerPipeline(setup)
 
     def push(self, topic, t_ns, fields):
         out = self.inner.push(topic, t_ns, fields)
@@ -255,11 +243,11 @@ class _Keyframes:
 
 
 def test_sparse_estimates_are_bridged_at_the_output_rate_for_at_most_a_second(tmp_path):
-    run = sup().make_run(tmp_path / "r.mcap", duration_s=5.0)
+    run = helpers.make_run(tmp_path / "r.mcap", duration_s=5.0)
     sent = []
-    cfg = _config(run, sup().free_port(socket.SOCK_DGRAM))
+    cfg = _config(run, helpers.free_port(socket.SOCK_DGRAM))
     summary = run_online(cfg, _Keyframes, on_output=lambda f, e: sent.append((f, e)))
-    t_s = np.round([(f.t_ns - sup().T0_NS) * 1e-9 for f, _ in sent], 3)
+    t_s = np.round([(f.t_ns - helpers.T0_NS) * 1e-9 for f, _ in sent], 3)
     # 10 Hz from the first estimate (0.5 s: the IMU sample at 0 s precedes the first fix)
     # until 1 s after the last one (2.0 s)
     np.testing.assert_allclose(t_s, np.round(np.arange(0.5, 3.0001, 0.1), 3))

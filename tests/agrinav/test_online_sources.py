@@ -3,7 +3,6 @@ loopback (UDP JSON, UDP NMEA, TCP NMEA client, serial via a pty, replay)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import socket
@@ -12,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import online_helpers as helpers
 
 from agrinav.errors import InputError
 from agrinav.online.health import Health
@@ -24,20 +24,6 @@ from agrinav.online.sources import (
     make_source,
     parse_source,
 )
-
-_SUPPORT = None
-
-
-def sup():
-    """The shared helpers (test_online_support.py), loaded once by file path."""
-    global _SUPPORT
-    if _SUPPORT is None:
-        path = Path(__file__).with_name("test_online_support.py")
-        spec = importlib.util.spec_from_file_location("_online_support", path)
-        _SUPPORT = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(_SUPPORT)
-    return _SUPPORT
-
 
 T_NS = 1_765_620_000_000_000_000
 
@@ -190,7 +176,7 @@ def test_nmea_udp_source_on_loopback():
 
 
 def test_nmea_tcp_client_source_reconnects_after_the_server_drops_it():
-    port = sup().free_port()
+    port = helpers.free_port()
     server = socket.socket()
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     server.bind(("127.0.0.1", port))
@@ -242,7 +228,7 @@ def test_serial_sources_via_a_pty():
 
 
 def test_replay_source_paces_and_keeps_time_order(tmp_path: Path):
-    run = sup().make_run(tmp_path / "r.mcap", duration_s=2.0)
+    run = helpers.make_run(tmp_path / "r.mcap", duration_s=2.0)
     src, got, h, stop = _collect(f"replay:{run}", replay_rate=4.0)
     t0 = time.monotonic()
     src.start()

@@ -4,7 +4,6 @@ place of the fusion pipeline, for tests that signal a child process."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import socket
 import sys
@@ -23,16 +22,6 @@ from agrinav.trajectory import Estimate
 T0_NS = 1_765_620_000_000_000_000  # 2025-12-13 10:00:00 UTC
 LAT0, LON0 = 60.45, 22.30
 CRS = "EPSG:32634"
-
-
-def load(name: str) -> Any:
-    """Import a sibling test helper module by file (tests use --import-mode=importlib)."""
-    path = Path(__file__).with_name(f"{name}.py")
-    spec = importlib.util.spec_from_file_location(f"_online_{name}", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def truth_enu(t_s: np.ndarray) -> np.ndarray:
@@ -143,7 +132,7 @@ def collect_udp(sock: socket.socket, until: Any, timeout_s: float = 10.0) -> lis
 
 
 if __name__ == "__main__":
-    # ``python test_online_support.py online ...``: the real CLI with the double pipeline.
+    # ``python online_helpers.py online ...``: the real CLI with the double pipeline.
     from agrinav import cli
     from agrinav.online import service
 
