@@ -74,6 +74,10 @@ class FgConfig:
             0.1 without the states.
         radar_scale_sigma: the same for the radar (None: speed_scale_sigma).
         nhc_lateral_sigma_mps, nhc_vertical_sigma_mps: non-holonomic constraint, m/s.
+            Lateral 1.0 (was 0.1) is measured, not derived: the simulated tractor origin has
+            no lateral speed, yet 0.1 cost 0.2-0.6 m of relative CEP95 on every drive
+            (0.3: half of that); a tight constraint at the newest keyframe, whose GPS
+            velocity arrives a delay later, turns heading error into cross-track drift.
         mag_sigma_rad: calibrated magnetometer heading sigma, rad.
         mag_huber_k: Huber threshold on magnetometer residuals (sigmas).
 
@@ -144,7 +148,7 @@ class FgConfig:
     radar_scale_rw_per_rths: float = 1e-4
     speed_scale_sigma: float = 0.02
     radar_scale_sigma: float | None = None
-    nhc_lateral_sigma_mps: float = 0.1
+    nhc_lateral_sigma_mps: float = 1.0
     nhc_vertical_sigma_mps: float = 0.1
     mag_sigma_rad: float = math.radians(7.0)
     mag_huber_k: float = 1.5
