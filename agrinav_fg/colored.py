@@ -10,6 +10,11 @@ of each state: the paper's states differ by orders of magnitude (C = [486, -20, 
 unit), and the solver's thresholds (relinearization, wildfire) are absolute. In the scaled
 units Phi' = D^-1 Phi D, Qd' = D^-1 Qd D^-1, C' = C D, and the stationary covariance has a
 unit diagonal.
+
+With ``with_bias`` each axis gets one more state: the receiver's per-run constant bias
+(``bias_sigma_m``; Phi 1, no driving noise but the covariance floor), measured with the
+colored error (C row entry 1). Without it the zero-mean colored states must carry a
+constant offset of metres, against their own dynamics, and leak it into the position.
 """
 
 from __future__ import annotations
@@ -42,21 +47,36 @@ class ColoredNoiseModel:
     Attributes:
         receiver: the receiver model (per-axis A, B, C).
         rel_floor: relative eigenvalue floor for the covariances.
+        with_bias: append a constant-bias state per axis (when the receiver's
+            ``bias_sigma_m`` > 0).
     """
 
     receiver: ReceiverModel
     rel_floor: float = 1e-7
+    with_bias: bool = False
     _cache: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
-        p = block_diag(self.receiver.x.stationary_covariance(),
-                       self.receiver.y.stationary_covariance())
+        self._bias = self.with_bias and self.receiver.bias_sigma_m > 0
+        p = block_diag(self._axis(self.receiver.x.stationary_covariance(),
+                                  self.receiver.bias_sigma_m ** 2),
+                       self._axis(self.receiver.y.stationary_covariance(),
+                                  self.receiver.bias_sigma_m ** 2))
         self._d = np.sqrt(np.maximum(np.diag(p), 1e-300))
         self._p_scaled = p / np.outer(self._d, self._d)
 
+    def _axis(self, colored: np.ndarray, bias: float) -> np.ndarray:
+        """One axis' block with the bias state appended (when enabled)."""
+        return block_diag(colored, np.array([[bias]])) if self._bias else colored
+
+    def _c_row(self, c: np.ndarray) -> np.ndarray:
+        c = np.asarray(c, dtype=float)
+        return np.append(c, 1.0) if self._bias else c
+
     @property
     def n(self) -> int:
-        return self.receiver.x.order
+        """States per axis (the model order, plus one with the bias state)."""
+        return self.receiver.x.order + (1 if self._bias else 0)
 
     @property
     def state_scale(self) -> np.ndarray:
@@ -70,12 +90,12 @@ class ColoredNoiseModel:
     @property
     def c_e(self) -> np.ndarray:
         """Output row of the East axis in scaled units, m per unit."""
-        return np.asarray(self.receiver.x.C, dtype=float) * self._d[:self.n]
+        return self._c_row(self.receiver.x.C) * self._d[:self.n]
 
     @property
     def c_n(self) -> np.ndarray:
         """Output row of the North axis in scaled units, m per unit."""
-        return np.asarray(self.receiver.y.C, dtype=float) * self._d[self.n:]
+        return self._c_row(self.receiver.y.C) * self._d[self.n:]
 
     def transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(Phi', Qd' floored) in scaled units for a step of ``dt_s`` s, axes stacked."""
@@ -86,8 +106,12 @@ class ColoredNoiseModel:
         phx, qx = self.receiver.x.discretize(key / 1e4)
         phy, qy = self.receiver.y.discretize(key / 1e4)
         d = self._d
-        phi = block_diag(phx, phy) * (d[None, :] / d[:, None])
-        qd = floored_covariance(block_diag(qx, qy) / np.outer(d, d), self.rel_floor)
+        one = np.ones((1, 1))
+        phi = block_diag(self._axis(phx, 1.0), self._axis(phy, 1.0))
+        phi = phi * (d[None, :] / d[:, None])
+        qd = block_diag(block_diag(qx, 0.0 * one) if self._bias else qx,
+                        block_diag(qy, 0.0 * one) if self._bias else qy)
+        qd = floored_covariance(qd / np.outer(d, d), self.rel_floor)
         out = (phi, qd)
         if len(self._cache) < 4096:
             self._cache[key] = out
@@ -98,7 +122,7 @@ class ColoredNoiseModel:
         return floored_covariance(self._p_scaled, self.rel_floor)
 
     def stationary_sigma_en_m(self) -> np.ndarray:
-        """Stationary East/North output sigma, m."""
+        """Stationary East/North sigma of the colored error alone (no bias), m."""
         return np.array([self.receiver.x.stationary_sigma_m(),
                          self.receiver.y.stationary_sigma_m()])
 

@@ -41,6 +41,8 @@ class FgConfig:
 
     GPS position (colored-noise states per horizontal axis):
         colored_noise: model the receiver's colored error as states (False: white only).
+        gps_bias_state: with colored_noise, one more state per axis for the receiver's
+            per-run constant bias (``bias_sigma_m``; see agrinav_fg.colored).
         gps_sigma_m: white horizontal sigma, m (None: the receiver's white_noise_sigma_m).
         gps_white_only_sigma_m: horizontal sigma when colored_noise is False, m (None: the
             receiver's stationary colored sigma combined with its white sigma).
@@ -127,6 +129,7 @@ class FgConfig:
     attitude_sigma_rad: float = 0.02
 
     colored_noise: bool = True
+    gps_bias_state: bool = True
     gps_sigma_m: float | None = None
     gps_white_only_sigma_m: float | None = None
     gps_up_sigma_m: float | None = None

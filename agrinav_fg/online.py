@@ -192,8 +192,8 @@ class FgStreaming:
         self._r_ant = np.asarray(veh.gps_antenna_m, dtype=float)
         self._l_ant = self._r_ant - self._r_imu  # antenna relative to the IMU point
         rec = setup.receiver
-        self._colored = ColoredNoiseModel(rec, cfg.colored_eig_floor) if cfg.colored_noise \
-            else None
+        self._colored = ColoredNoiseModel(rec, cfg.colored_eig_floor, cfg.gps_bias_state) \
+            if cfg.colored_noise else None
         if cfg.colored_noise:
             sig_h = cfg.gps_sigma_m if cfg.gps_sigma_m is not None else rec.white_noise_sigma_m
         else:
