@@ -229,3 +229,15 @@ def test_marginal_sigma_at_most_every_sigma_period(make_drive):
     np.testing.assert_allclose(sparse.sigma_en_m[fresh], every.sigma_en_m[fresh], rtol=1e-6)
     # ... and every keyframe computes one with period 0 (the estimate is uncertain at start)
     assert np.all(np.any(np.diff(every.sigma_en_m[:10], axis=0) != 0.0, axis=1))
+
+
+def test_wheel_slip_learned_by_the_speed_scale_states(drive_120):
+    # the circle drive's wheel reads 2 % high, its radar is exact: the wheel factor goes to
+    # 1/1.02, the radar's stays at 1
+    eng = FgStreaming(StreamSetup.of(drive_120.stream))
+    for r in drive_120.stream.records():
+        eng.push(r)
+    eng.finish()
+    wheel, radar = eng._last.speed_scale
+    assert wheel == pytest.approx(1.0 / 1.02, abs=0.005)
+    assert radar == pytest.approx(1.0, abs=0.005)
