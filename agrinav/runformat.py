@@ -379,18 +379,20 @@ def field_decimals(name: str) -> int:
     return 6
 
 
-DECIMALS_METADATA = "agrinav.fixed_decimals"
+DECIMALS_METADATA = "agrinav.fixed_layout"
 
 
 def _decimals_metadata(cols: Columns) -> dict[str, str]:
-    """Channel metadata declaring that every number of every field is written with exactly
-    this many decimals (what :func:`_column_rows` does), so the reader may parse them as
-    scaled integers; empty when a field is a string."""
+    """Channel metadata declaring a fixed layout: every message holds every field, in
+    schema order, each number written with exactly the given decimals (what
+    :func:`_rows_one_template` writes). The reader then parses the numbers as scaled
+    integers without re-checking the layout. Empty when a field is a string or any row
+    leaves an optional field out."""
     spec, _ = _fields_of(schema_for_topic(cols.topic))
-    if any(spec[k] == "string" for k in cols.data):
-        return {}
     dec = {"t_ns": 0}
-    for k in cols.data:
+    for k, a in cols.data.items():
+        if spec[k] == "string" or not np.all(np.isfinite(np.asarray(a, dtype=np.float64))):
+            return {}
         dec[k] = 0 if spec[k] == "integer" else field_decimals(k)
     return {DECIMALS_METADATA: json.dumps(dec)}
 
@@ -850,9 +852,11 @@ def _fast_numeric(blobs: list[bytes], spec: FieldSpec,
         else:
             return None
     joined = b"\n".join(blobs)
-    skeleton = blobs[0].translate(None, _NUM_CHARS)
-    if joined.translate(None, _NUM_CHARS) != b"\n".join([skeleton] * len(blobs)):
-        return None
+    as_int = decimals is not None and all(k in decimals for k, _ in layout)
+    if not as_int:  # no declared fixed layout: every message must share the first's keys
+        skeleton = blobs[0].translate(None, _NUM_CHARS)
+        if joined.translate(None, _NUM_CHARS) != b"\n".join([skeleton] * len(blobs)):
+            return None
     # Key names may hold digits ("accel_mps2"): they become tokens of their own, at the
     # same place in every message, and are dropped below.
     picks: list[tuple[str, int, int]] = []
@@ -861,7 +865,6 @@ def _fast_numeric(blobs: list[bytes], spec: FieldSpec,
         width += len(_KEY_DIGITS.findall(k))
         picks.append((k, width, w))
         width += max(w, 1)
-    as_int = decimals is not None and all(k in decimals for k, _ in layout)
     text = joined.translate(_NON_NUMERIC_TO_SPACE, b"." if as_int else b"")
     try:
         import warnings
@@ -997,6 +1000,8 @@ def _decode_topic(topic: str, schema: str, blobs: list[bytes], log_times: list[i
         if np.any(dup):
             _bump(skipped, topic, "duplicated time", int(dup.sum()))
         idx = idx[~(back | dup)]
+    if idx.size == n:  # nothing skipped: keep the arrays as decoded
+        return Columns(topic, t, data)
     return Columns(topic, t[idx], {k: v[idx] for k, v in data.items()})
 
 
