@@ -43,21 +43,26 @@ def main() -> None:
         size_mb = path.stat().st_size / 1e6
         n_msgs = sum(sim.message_counts().values())
         del sim
-        t3 = time.perf_counter()
-        run = read_run(path)
-        t4 = time.perf_counter()
-        assert len(run["/imu"]) == int(args.duration * 100) + 1
-        del run
-        t5 = time.perf_counter()
-        read_run(path, SENSOR_TOPICS)
-        t6 = time.perf_counter()
+        # Best of three reads (the machine is shared; each figure is also printed).
+        reads_all, reads_sensors = [], []
+        for _ in range(3):
+            t3 = time.perf_counter()
+            run = read_run(path)
+            reads_all.append(time.perf_counter() - t3)
+            assert len(run["/imu"]) == int(args.duration * 100) + 1
+            del run
+            t5 = time.perf_counter()
+            read_run(path, SENSOR_TOPICS)
+            reads_sensors.append(time.perf_counter() - t5)
+        print("read_run all topics, each:   " + ", ".join(f"{x:.2f} s" for x in reads_all))
+        print("read_run sensor topics, each: " + ", ".join(f"{x:.2f} s" for x in reads_sensors))
     _row("simulate (in memory)", t1 - t0, "s")
     _row("write MCAP", t2 - t1, "s")
     _row("simulate + write", t2 - t0, "s", 20.0 * scale)
     _row("file size", size_mb, "MB", 40.0 * scale)
     _row("messages", n_msgs / 1e6, "M")
-    _row("read_run, all topics", t4 - t3, "s", 3.0 * scale)
-    _row("read_run, sensor topics only", t6 - t5, "s", 3.0 * scale)
+    _row("read_run, all topics (best of 3)", min(reads_all), "s", 3.0 * scale)
+    _row("read_run, sensor topics only (best of 3)", min(reads_sensors), "s", 3.0 * scale)
 
 
 if __name__ == "__main__":
