@@ -45,6 +45,22 @@ def _num(obj: dict[str, Any], key: str, where: str, default: float | None = None
     return out
 
 
+def check_nonnegative_numbers(config: Any) -> None:
+    """Raise ConfigError unless every numeric field (or tuple of numbers) of the dataclass
+    ``config`` is finite and >= 0; booleans and None are skipped."""
+    from dataclasses import fields
+
+    name = type(config).__name__
+    for f in fields(config):
+        v = getattr(config, f.name)
+        if isinstance(v, bool) or v is None:
+            continue
+        for x in v if isinstance(v, tuple) else (v,):
+            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x) \
+                    or x < 0:
+                raise ConfigError(f"{name}.{f.name}: expected finite numbers >= 0, got {v!r}")
+
+
 def read_json(path: str | Path) -> dict[str, Any]:
     """Read a JSON object from ``path``, raising :class:`ConfigError` with the file name."""
     p = Path(path)

@@ -31,9 +31,9 @@ bias, so each fresh GPS velocity nudges a running scale ``speed_scale`` towards
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
+from agrinav.config import check_nonnegative_numbers
 from agrinav.errors import ConfigError
 
 
@@ -150,15 +150,7 @@ class EkfConfig:
     init_parked_speed_mps: float = 0.3
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or v is None:
-                continue
-            vals = v if isinstance(v, tuple) else (v,)
-            for x in vals:
-                if not isinstance(x, int | float) or not math.isfinite(x) or x < 0:
-                    raise ConfigError(f"EkfConfig.{f.name}: expected finite numbers >= 0, "
-                                      f"got {v!r}")
+        check_nonnegative_numbers(self)
         for name in ("gate_gps_position", "gate_gps_velocity", "gate_speed", "gate_heading"):
             p = getattr(self, name)
             if p is not None and not 0.0 < p < 1.0:

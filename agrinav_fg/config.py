@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
+from agrinav.config import check_nonnegative_numbers
 from agrinav.errors import ConfigError
 
 
@@ -181,12 +182,7 @@ class FgConfig:
     batch_max_iterations: int = 30
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or v is None:
-                continue
-            if not math.isfinite(float(v)) or float(v) < 0:
-                raise ConfigError(f"FgConfig: '{f.name}' must be a finite number >= 0, got {v!r}")
+        check_nonnegative_numbers(self)
         for name in ("keyframe_rate_hz", "lag_s", "imu_max_gap_s"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"FgConfig: '{name}' must be > 0, got {getattr(self, name)}")
