@@ -72,12 +72,21 @@ class EkfConfig:
             gives the plain white-noise filter (7 states).
         colored_exact_phi: discretize the colored-noise block exactly (exp(A dt) and Van
             Loan's Qd) instead of eq. (16)'s Euler step.
+        gps_velocity_lever_arm: move each GPS velocity from the antenna to the tractor
+            origin with the IMU's yaw rate at ``t - delay`` before its update (the antenna
+            ahead of the rear axle slides sideways in a turn; see
+            :func:`agrinav_ekf.filter.gps_velocity_at_origin`).
         course_velocity_rows: also use eq. (15)'s rows atan2(v_y, v_x) for GPS course and
             magnetometer heading.
         min_course_speed_mps: GPS course and the course-from-velocity rows are used only
             above this speed, m/s.
         mag_max_rate_hz: magnetometer headings are used at most this often, Hz (its errors
             are slow, so more updates would only over-weight them).
+        mag_course_holdoff_s: a magnetometer heading is not used within this time after a
+            GPS course above ``min_course_speed_mps`` (the course's errors are white, the
+            magnetometer's slow: local disturbances, calibration residuals), s; 0 uses every
+            one. Standing, creeping or without GPS velocity the magnetometer still holds the
+            heading.
         use_gps_velocity, use_gps_course, use_wheel, use_radar, use_magnetometer: switches.
         gate_gps_position, gate_gps_velocity, gate_speed, gate_heading: chi-square gate
             probabilities per measurement type (None: no gate). A measurement whose
@@ -124,9 +133,11 @@ class EkfConfig:
     stale_sigma_growth_per_s: float = 0.5
     colored_noise: bool = True
     colored_exact_phi: bool = False
+    gps_velocity_lever_arm: bool = True
     course_velocity_rows: bool = True
     min_course_speed_mps: float = 1.0
     mag_max_rate_hz: float = 1.0
+    mag_course_holdoff_s: float = 0.0
     use_gps_velocity: bool = True
     use_gps_course: bool = True
     use_wheel: bool = True

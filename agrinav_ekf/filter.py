@@ -38,6 +38,44 @@ def layout_for(stream_receiver, config: EkfConfig) -> StateLayout:
     return StateLayout(ColoredNoise.of(stream_receiver) if config.colored_noise else None)
 
 
+def antenna_lever_level_m(lever_m: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray
+                          ) -> np.ndarray:
+    """The antenna lever arm (3,) m, tractor axes, in the level heading frame at each
+    roll/pitch (K,) rad: (K, 2) forward and left components, m."""
+    lx, ly, lz = (float(v) for v in lever_m)
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    # first two rows of Ry(pitch) Rx(roll) @ lever (model._rp)
+    return np.column_stack([cp * lx + sp * sr * ly + sp * cr * lz, cr * ly - sr * lz])
+
+
+def gps_velocity_at_origin(vel_en_mps: np.ndarray, yaw_rate_radps: float, psi_rad: float,
+                           lever_level_m: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The GPS velocity moved from the antenna to the tractor origin (eq. 3 differentiated).
+
+    The receiver reports the antenna's velocity; turning at ``omega`` the antenna, ``r``
+    ahead of the rear axle, moves sideways at ``omega r`` more than the origin, whose
+    velocity the state holds (and which has no lateral speed). Left in, that sideways part
+    is a course error of ``atan(omega r_x / v)``: 4-5 deg in a field turn, which the 2 deg
+    course sigma then forces into the heading.
+
+    Args:
+        vel_en_mps: (2,) GPS East/North velocity, m/s.
+        yaw_rate_radps: heading rate when the velocity was measured, rad/s.
+        psi_rad: heading then, rad (ENU).
+        lever_level_m: (2,) antenna lever arm, forward and left in the level heading
+            frame, m.
+
+    Returns:
+        (origin velocity (2,) m/s, its speed m/s, its course rad ENU).
+    """
+    fx, fy = -yaw_rate_radps * lever_level_m[1], yaw_rate_radps * lever_level_m[0]
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    ve = float(vel_en_mps[0]) - (c * fx - s * fy)
+    vn = float(vel_en_mps[1]) - (s * fx + c * fy)
+    return np.array([ve, vn]), math.hypot(ve, vn), math.atan2(vn, ve)
+
+
 def mag_slots(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
     """Slot number of each magnetometer time; one heading per slot is used."""
     return np.floor(np.asarray(t_s) * rate_hz).astype(np.int64)
@@ -294,6 +332,19 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
         delay_dv[isv, 0] = c * dax + s * day
         delay_dv[isv, 1] = -s * dax + c * day
         delay_dpsi[isv] = we - wb
+    # the antenna's turn velocity, removed from each GPS velocity (gps_velocity_at_origin)
+    lever_yaw = np.zeros(ev.t_s.size)
+    lever_lv = np.zeros((ev.t_s.size, 2))
+    if isv.size and cfg.gps_velocity_lever_arm and imu.t_s.size:
+        tb = ev.t_s[isv] - max(delay, 0.0)
+        hv = imu.held(tb, cfg.imu_gap_s)
+        lever_yaw[isv] = np.where(hv >= 0, imu.yaw_rate[np.maximum(hv, 0)], 0.0)
+        rb, pb = imu.attitude(tb)
+        lever_lv[isv] = antenna_lever_level_m(np.asarray(stream.vehicle.gps_antenna_m), rb, pb)
+    lever_on = bool(cfg.gps_velocity_lever_arm)
+    holdoff = cfg.mag_course_holdoff_s
+    last_course = -math.inf
+    mag_held = 0
 
     core = EkfCore(cfg, layout, stream.vehicle, init)
     core.counts = counts
@@ -335,8 +386,16 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
                 core.gps_position(g.pos_enu_m[r], float(g.hdop[r]), float(g.vdop[r]),
                                   float(g.age_s[r]), roll_l[e], pitch_l[e])
             elif k == GPS_VEL:
-                core.gps_velocity(v.vel_en_mps[r], float(v.speed_mps[r]),
-                                  float(v.course_rad[r]), delay_dv[e], float(delay_dpsi[e]))
+                vel, spd, crs = v.vel_en_mps[r], float(v.speed_mps[r]), float(v.course_rad[r])
+                if lever_on:
+                    vel, spd, crs = gps_velocity_at_origin(
+                        vel, float(lever_yaw[e]), float(core.x[PSI] - delay_dpsi[e]),
+                        lever_lv[e])
+                core.gps_velocity(vel, spd, crs, delay_dv[e], float(delay_dpsi[e]))
+                if spd >= cfg.min_course_speed_mps:
+                    last_course = float(ev.t_s[e])
+            elif float(ev.t_s[e]) - last_course < holdoff:
+                mag_held += 1
             else:
                 core.magnetometer(float(mg.heading_rad[r]))
             e += 1
@@ -345,6 +404,8 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
         last_gps[j] = core.last_gps_s
         if keep:
             p_post[j] = core.p
+    if mag_held:
+        counts.bump("skipped", "magnetometer while the GPS course is used", mag_held)
     fp = ForwardPass(nodes, x_post, p_nav, last_gps, p_post, x_prior, dt_s, dpsi, dv, dp,
                      out_t, out_node, out_inc, counts, init)
     return fp, core

@@ -27,8 +27,8 @@ from agrinav.stream import (
 from agrinav.trajectory import Estimate
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
-from agrinav_ekf.filter import layout_for
-from agrinav_ekf.model import cumulative_inputs, segment_increments
+from agrinav_ekf.filter import antenna_lever_level_m, gps_velocity_at_origin, layout_for
+from agrinav_ekf.model import PSI, cumulative_inputs, segment_increments
 
 _I0 = np.array([0])
 _I1 = np.array([1])
@@ -59,6 +59,8 @@ class EkfStreaming:
         self._next_out = math.inf
         self._latest: Estimate | None = None
         self._mag_slot: int | None = None
+        self._lever = np.asarray(setup.vehicle.gps_antenna_m, dtype=float)
+        self._last_course_s = -math.inf
 
     # -------------------------------------------------------------- input integration
     def _advance(self, t_s: float) -> None:
@@ -106,6 +108,17 @@ class EkfStreaming:
         c, s = math.cos(we), math.sin(we)
         return np.array([c * dax + s * day, -s * dax + c * day]), we - wb
 
+    def _yaw_rate_at(self, t_s: float) -> float:
+        """The held yaw rate at ``t_s`` (rad/s): the slope of the heading integral over the
+        history step holding it (the input is held over each step)."""
+        h = self._hist
+        if len(h) < 2 or t_s < h[0][0]:
+            return 0.0
+        for i in range(len(h) - 1, 0, -1):  # newest first: t - delay is a few steps back
+            if h[i - 1][0] <= t_s:
+                dt = h[i][0] - h[i - 1][0]
+                return (h[i][1] - h[i - 1][1]) / dt if dt > 0 else 0.0
+        return 0.0
     # -------------------------------------------------------------- estimates
     def _emit(self) -> Estimate:
         core = self.core
@@ -173,10 +186,19 @@ class EkfStreaming:
                 self.counts.bump("skipped", "gps_velocity non-finite")
                 return
             ddv, ddpsi = self._delay_increments(t, m.delay_s)
+            vel, spd, crs = m.vel_en_mps, m.speed_mps, m.course_rad
             if core is None:
-                init = st.add_course(t, m.course_rad, m.speed_mps, ddpsi)
+                init = st.add_course(t, crs, spd, ddpsi)
             else:
-                core.gps_velocity(m.vel_en_mps, m.speed_mps, m.course_rad, ddv, ddpsi)
+                if self.cfg.gps_velocity_lever_arm and imu is not None:
+                    tb = t - max(m.delay_s, 0.0)
+                    lv = antenna_lever_level_m(self._lever, np.array([roll]),
+                                               np.array([pitch]))[0]
+                    vel, spd, crs = gps_velocity_at_origin(
+                        vel, self._yaw_rate_at(tb), float(core.x[PSI] - ddpsi), lv)
+                core.gps_velocity(vel, spd, crs, ddv, ddpsi)
+            if spd >= self.cfg.min_course_speed_mps:
+                self._last_course_s = t
         elif isinstance(m, SpeedRecord):
             radar = m.source is SpeedSource.RADAR
             use = self.cfg.use_radar if radar else self.cfg.use_wheel
@@ -201,6 +223,9 @@ class EkfStreaming:
             if slot == self._mag_slot:
                 return
             self._mag_slot = slot
+            if core is not None and t - self._last_course_s < self.cfg.mag_course_holdoff_s:
+                self.counts.bump("skipped", "magnetometer while the GPS course is used")
+                return
             if core is None:
                 init = st.add_heading(t, m.heading_rad)
             else:
