@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from agrinav.errors import InputError
+from agrinav.importers.report import SkipSummary
 from agrinav.runformat import Columns
 
 KNOT_MPS = 1852.0 / 3600.0
@@ -59,7 +60,7 @@ _FIELD_COUNTS = {
 
 
 @dataclass(frozen=True)
-class NmeaReport:
+class NmeaReport(SkipSummary):
     """What decoding a log found and what it skipped.
 
     Attributes:
@@ -86,19 +87,11 @@ class NmeaReport:
     ignored_types: Mapping[str, int] = field(default_factory=dict)
     notes: Mapping[str, int] = field(default_factory=dict)
 
-    @property
-    def total_skipped(self) -> int:
-        return int(sum(self.skipped.values()))
-
-    def summary_lines(self) -> list[str]:
-        """One line per skip reason, ignored type and note, for stderr."""
-        out = [f"{self.source}: skipped {n}: {reason}"
-               for reason, n in sorted(self.skipped.items())]
-        if self.ignored_types:
-            kinds = ", ".join(f"{k} {n}" for k, n in sorted(self.ignored_types.items()))
-            out.append(f"{self.source}: ignored sentence types not used: {kinds}")
-        out += [f"{self.source}: {n} {note}" for note, n in sorted(self.notes.items())]
-        return out
+    def _extra_summary_lines(self) -> list[str]:
+        if not self.ignored_types:
+            return []
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(self.ignored_types.items()))
+        return [f"{self.source}: ignored sentence types not used: {kinds}"]
 
 
 class _Bad(Exception):

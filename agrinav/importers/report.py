@@ -8,8 +8,32 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+class SkipSummary:
+    """What every importer report says the same way: the skip reasons and notes counted for
+    one ``source``. Mixed into the frozen report dataclasses, which hold the fields."""
+
+    source: str
+    skipped: Mapping[str, int]
+    notes: Mapping[str, int]
+
+    @property
+    def total_skipped(self) -> int:
+        return int(sum(self.skipped.values()))
+
+    def summary_lines(self) -> list[str]:
+        """One line per skip reason, then any report-specific lines, then one per note,
+        for stderr."""
+        out = [f"{self.source}: skipped {n}: {reason}"
+               for reason, n in sorted(self.skipped.items())]
+        out += self._extra_summary_lines()
+        return out + [f"{self.source}: {n} {note}" for note, n in sorted(self.notes.items())]
+
+    def _extra_summary_lines(self) -> list[str]:
+        return []
+
+
 @dataclass(frozen=True)
-class FileReport:
+class FileReport(SkipSummary):
     """What reading one input file gave.
 
     Attributes:
@@ -27,16 +51,6 @@ class FileReport:
     records: int
     skipped: Mapping[str, int] = field(default_factory=dict)
     notes: Mapping[str, int] = field(default_factory=dict)
-
-    @property
-    def total_skipped(self) -> int:
-        return int(sum(self.skipped.values()))
-
-    def summary_lines(self) -> list[str]:
-        """One line per skip reason and note, for stderr."""
-        out = [f"{self.source}: skipped {n}: {reason}"
-               for reason, n in sorted(self.skipped.items())]
-        return out + [f"{self.source}: {n} {note}" for note, n in sorted(self.notes.items())]
 
 
 def bump(counts: dict[str, int], reason: str, n: int = 1) -> None:
