@@ -45,6 +45,10 @@ class EkfConfig:
         q_pos_m: Table I position sigmas (E, N, U), m per sqrt(s) of driving.
         q_vel_mps: Table I velocity sigmas (E, N, U), m/s per sqrt(s).
         q_heading_rad: Table I heading sigma, rad per sqrt(s).
+        q_pos_per_speed: horizontal position sigma per unit speed, (m per sqrt(s)) per
+            (m/s): added in quadrature to ``q_pos_m``'s East and North, so that the
+            position's freedom grows with speed (heading and speed-scale errors move a fast
+            tractor further); 0 (the paper) keeps Table I's constant.
         r_pos_per_hdop_m: Table II horizontal GPS sigma per unit HDOP, m.
         r_alt_per_vdop_m: Table II vertical GPS sigma per unit VDOP, m.
         r_gps_vel_mps: Table II GPS velocity sigma per axis, m/s.
@@ -87,6 +91,11 @@ class EkfConfig:
             magnetometer's slow: local disturbances, calibration residuals), s; 0 uses every
             one. Standing, creeping or without GPS velocity the magnetometer still holds the
             heading.
+        gyro_bias_tau_s: forgetting time of the yaw-rate bias tracked from the GPS course
+            (:mod:`agrinav_ekf.gyro_bias`), s; 0 disables it.
+        gyro_bias_min_span_s: spread of course times needed before the tracked bias is
+            used, s.
+        gyro_bias_min_speed_mps: courses below this speed do not enter the tracker, m/s.
         use_gps_velocity, use_gps_course, use_wheel, use_radar, use_magnetometer: switches.
         gate_gps_position, gate_gps_velocity, gate_speed, gate_heading: chi-square gate
             probabilities per measurement type (None: no gate). A measurement whose
@@ -114,6 +123,7 @@ class EkfConfig:
     q_pos_m: tuple[float, float, float] = (0.3, 0.3, 0.05)
     q_vel_mps: tuple[float, float, float] = (0.03, 0.03, 0.01)
     q_heading_rad: float = 0.017
+    q_pos_per_speed: float = 0.0
     r_pos_per_hdop_m: float = 1.0
     r_alt_per_vdop_m: float = 15.0
     r_gps_vel_mps: float = 1.0
@@ -138,6 +148,9 @@ class EkfConfig:
     min_course_speed_mps: float = 1.0
     mag_max_rate_hz: float = 1.0
     mag_course_holdoff_s: float = 0.0
+    gyro_bias_tau_s: float = 0.0
+    gyro_bias_min_span_s: float = 60.0
+    gyro_bias_min_speed_mps: float = 1.5
     use_gps_velocity: bool = True
     use_gps_course: bool = True
     use_wheel: bool = True

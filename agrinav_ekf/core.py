@@ -204,6 +204,7 @@ class EkfCore:
         self.q_pos = np.square(np.asarray(config.q_pos_m, dtype=float))
         self.q_vel = np.square(np.asarray(config.q_vel_mps, dtype=float))
         self.q_psi = config.q_heading_rad**2
+        self.q_pos_speed = config.q_pos_per_speed**2
         self.segments = SegmentModel(layout, self.q_pos, self.q_vel, self.q_psi,
                                      config.colored_exact_phi)
         c = config
@@ -228,6 +229,7 @@ class EkfCore:
                 ) -> None:
         """Propagate over a segment of ``t_s`` seconds with the given input increments
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
+        v2 = self.x[3] * self.x[3] + self.x[4] * self.x[4]
         x, f, q0 = self.segments.step(self.x, t_s, dpsi_rad, dv_mps, dp_m)
         x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
         self.x = x
@@ -235,6 +237,10 @@ class EkfCore:
         p[PSI, PSI] += 0.5 * self.q_psi * t_s  # the start half of the heading noise
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
         self.p = f @ p @ f.T + q0
+        if self.q_pos_speed:  # EkfConfig.q_pos_per_speed: horizontal noise grows with v
+            dq = self.q_pos_speed * v2 * t_s
+            self.p[0, 0] += dq
+            self.p[1, 1] += dq
         self.t_s += t_s
 
     def segment_model(self, x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray
@@ -242,8 +248,13 @@ class EkfCore:
         """Transition and process noise of one segment linearized at ``x`` (for RTS)."""
         _, f, _ = self.segments.step(x, t_s, 0.0, dv_mps, dp_m)
         phi_dx, phi_dy, qd_dx, qd_dy = self.segments.disc(t_s)
-        return f, process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
-                                self.layout)
+        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
+                          self.layout)
+        if self.q_pos_speed:  # as in predict
+            dq = self.q_pos_speed * (x[3] * x[3] + x[4] * x[4]) * t_s
+            q[0, 0] += dq
+            q[1, 1] += dq
+        return f, q
 
     # ---------------------------------------------------------------- updates
     def _apply(self, kind: str | None, resid: np.ndarray, h: np.ndarray, r: np.ndarray,

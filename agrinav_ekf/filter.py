@@ -19,6 +19,7 @@ from agrinav.stream import MeasurementStream
 from agrinav.trajectory import Trajectory
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
+from agrinav_ekf.gyro_bias import GyroBiasTracker
 from agrinav_ekf.model import (
     NAV,
     PSI,
@@ -185,6 +186,45 @@ def _yaw_integral(imu: _Imu, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
     return imu.t_s, np.concatenate([[0.0], np.cumsum(rate * dt)])
 
 
+def gyro_bias_track(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The tracked yaw-rate bias (:class:`~agrinav_ekf.gyro_bias.GyroBiasTracker`) after
+    each GPS velocity: (times s, bias rad/s), the bias holding from its time on. Empty when
+    disabled or without an IMU or GPS velocity. A scalar loop over the GPS epochs (1 Hz),
+    the same recursion the streaming filter runs."""
+    v = stream.gps_vel
+    isv = np.flatnonzero(ev.kind == GPS_VEL)
+    if not cfg.gyro_bias_tau_s > 0 or v is None or not isv.size or imu.t_s.size < 2:
+        return np.zeros(0), np.zeros(0)
+    delay = max(v.delay_s, 0.0)
+    tv = ev.t_s[isv]
+    rows = ev.row[isv]
+    tb = tv - delay
+    tw, w = _yaw_integral(imu, cfg.imu_gap_s)
+    w_b = np.interp(tb, tw, w)
+    hv = imu.held(tb, cfg.imu_gap_s)
+    omega = np.where(hv >= 0, imu.yaw_rate[np.maximum(hv, 0)], 0.0)
+    rb, pb = imu.attitude(tb)
+    lever = antenna_lever_level_m(np.asarray(stream.vehicle.gps_antenna_m), rb, pb)
+    wh = stream.wheel
+    if wh is not None and len(wh):
+        good = np.asarray(wh.valid, dtype=bool) & np.isfinite(wh.speed_mps)
+        wt, wv = wh.t_s[good], np.asarray(wh.speed_mps)[good]
+        iw = np.searchsorted(wt, tv, side="right") - 1
+        rev = (iw >= 0) & (wv[np.maximum(iw, 0)] < 0)
+    else:
+        rev = np.zeros(tv.size, dtype=bool)
+    tr = GyroBiasTracker(cfg.gyro_bias_tau_s, cfg.gyro_bias_min_span_s,
+                         cfg.gyro_bias_min_speed_mps)
+    out = np.zeros(tv.size)
+    for i in range(tv.size):
+        r = rows[i]
+        crs = float(v.course_rad[r])
+        _, spd, crs = gps_velocity_at_origin(v.vel_en_mps[r], float(omega[i]), crs, lever[i])
+        out[i] = tr.add(float(tv[i]), crs, float(w_b[i]), spd, bool(rev[i]))
+    return tv, out
+
+
 def _start(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig,
            layout: StateLayout) -> tuple[InitialState, int]:
     """Feed events to :class:`Startup` until a heading is known; returns the initial state
@@ -269,6 +309,7 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     layout = layout_for(stream.receiver, cfg)
     ev = _events(stream, cfg, counts)
     imu = _Imu.of(stream, counts)
+    bias_t, bias_v = gyro_bias_track(stream, ev, imu, cfg)
     init, first = _start(stream, ev, imu, cfg, layout)
     if first > 1:
         counts.bump("skipped", "before start-up", first - 1)
@@ -306,6 +347,9 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     hi = np.maximum(held, 0)
     acc = np.where(ok[:, None], imu.accel[hi] if imu.t_s.size else 0.0, 0.0)
     yaw = np.where(ok, imu.yaw_rate[hi] if imu.t_s.size else 0.0, 0.0)
+    if bias_t.size:  # each step takes the bias tracked at or before its start
+        ib = np.searchsorted(bias_t, grid[:-1], side="right") - 1
+        yaw = yaw - np.where(ib >= 0, bias_v[np.maximum(ib, 0)], 0.0)
     w, a, pa = cumulative_inputs(np.diff(grid), acc, yaw)
     ni = np.searchsorted(grid, nodes)
     m = nodes.size

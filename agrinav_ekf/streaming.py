@@ -28,6 +28,7 @@ from agrinav.trajectory import Estimate
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
 from agrinav_ekf.filter import antenna_lever_level_m, gps_velocity_at_origin, layout_for
+from agrinav_ekf.gyro_bias import GyroBiasTracker
 from agrinav_ekf.model import PSI, cumulative_inputs, segment_increments
 
 _I0 = np.array([0])
@@ -55,7 +56,14 @@ class EkfStreaming:
         self._imu: ImuRecord | None = None
         self._w = 0.0
         self._a = np.zeros(3)
-        self._hist: deque[tuple[float, float, float, float]] = deque()
+        # (t, yaw integral as used, velocity integral x, y, raw yaw integral)
+        self._hist: deque[tuple[float, float, float, float, float]] = deque()
+        self._w_raw = 0.0
+        c = self.cfg
+        self._gyro = (GyroBiasTracker(c.gyro_bias_tau_s, c.gyro_bias_min_span_s,
+                                      c.gyro_bias_min_speed_mps)
+                      if c.gyro_bias_tau_s > 0 else None)
+        self._last_wheel_mps: float | None = None
         self._next_out = math.inf
         self._latest: Estimate | None = None
         self._mag_slot: int | None = None
@@ -67,7 +75,7 @@ class EkfStreaming:
         """Integrate the held IMU input from the last record's time to ``t_s``."""
         if self._t is None:
             self._t = t_s
-            self._hist.append((t_s, self._w, self._a[0], self._a[1]))
+            self._hist.append((t_s, self._w, self._a[0], self._a[1], self._w_raw))
             return
         dt = t_s - self._t
         if dt <= 0.0:
@@ -75,7 +83,9 @@ class EkfStreaming:
         imu = self._imu
         if imu is not None and self._t - imu.t_s <= self.cfg.imu_gap_s:
             acc = np.asarray(imu.accel_level_mps2, dtype=float)[None, :]
-            yaw = np.array([imu.yaw_rate_radps])
+            bias = self._gyro.bias_radps if self._gyro is not None else 0.0
+            yaw = np.array([imu.yaw_rate_radps - bias])
+            self._w_raw += imu.yaw_rate_radps * dt
         else:
             acc, yaw = np.zeros((1, 3)), np.zeros(1)
         dts = np.array([dt])
@@ -90,7 +100,7 @@ class EkfStreaming:
         self._a[2] += a[1, 2]
         self._w += float(w[1])
         self._t = t_s
-        self._hist.append((t_s, self._w, self._a[0], self._a[1]))
+        self._hist.append((t_s, self._w, self._a[0], self._a[1], self._w_raw))
         keep_s = max(self.setup.receiver.course_delay_s, 5.0) + 2.0
         while len(self._hist) > 2 and self._hist[1][0] < t_s - keep_s:
             self._hist.popleft()
@@ -109,16 +119,28 @@ class EkfStreaming:
         return np.array([c * dax + s * day, -s * dax + c * day]), we - wb
 
     def _yaw_rate_at(self, t_s: float) -> float:
-        """The held yaw rate at ``t_s`` (rad/s): the slope of the heading integral over the
-        history step holding it (the input is held over each step)."""
+        """The held raw yaw rate at ``t_s`` (rad/s): the slope of the raw heading integral
+        over the history step holding it (the input is held over each step)."""
         h = self._hist
         if len(h) < 2 or t_s < h[0][0]:
             return 0.0
         for i in range(len(h) - 1, 0, -1):  # newest first: t - delay is a few steps back
             if h[i - 1][0] <= t_s:
                 dt = h[i][0] - h[i - 1][0]
-                return (h[i][1] - h[i - 1][1]) / dt if dt > 0 else 0.0
+                return (h[i][4] - h[i - 1][4]) / dt if dt > 0 else 0.0
         return 0.0
+    def _track_gyro_bias(self, t_s: float, m: GpsVelocityRecord, roll_rad: float,
+                         pitch_rad: float) -> None:
+        """Feed one GPS course to the gyro-bias tracker (as ``filter.gyro_bias_track``)."""
+        tb = t_s - max(m.delay_s, 0.0)
+        h = np.array(self._hist)
+        w_b = float(np.interp(tb, h[:, 0], h[:, 4]))
+        lv = antenna_lever_level_m(self._lever, np.array([roll_rad]), np.array([pitch_rad]))[0]
+        _, spd, crs = gps_velocity_at_origin(m.vel_en_mps, self._yaw_rate_at(tb),
+                                             m.course_rad, lv)
+        rev = self._last_wheel_mps is not None and self._last_wheel_mps < 0
+        self._gyro.add(t_s, crs, w_b, spd, rev)  # type: ignore[union-attr]
+
     # -------------------------------------------------------------- estimates
     def _emit(self) -> Estimate:
         core = self.core
@@ -187,6 +209,8 @@ class EkfStreaming:
                 return
             ddv, ddpsi = self._delay_increments(t, m.delay_s)
             vel, spd, crs = m.vel_en_mps, m.speed_mps, m.course_rad
+            if self._gyro is not None and imu is not None and len(self._hist) >= 2:
+                self._track_gyro_bias(t, m, roll, pitch)
             if core is None:
                 init = st.add_course(t, crs, spd, ddpsi)
             else:
@@ -201,6 +225,8 @@ class EkfStreaming:
                 self._last_course_s = t
         elif isinstance(m, SpeedRecord):
             radar = m.source is SpeedSource.RADAR
+            if not radar and m.valid and math.isfinite(m.speed_mps):
+                self._last_wheel_mps = m.speed_mps  # the gyro-bias tracker's reversing flag
             use = self.cfg.use_radar if radar else self.cfg.use_wheel
             if not use:
                 return
