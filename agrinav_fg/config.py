@@ -44,7 +44,10 @@ class FgConfig:
         colored_noise: model the receiver's colored error as states (False: white only).
         gps_bias_state: with colored_noise, one more state per axis for the receiver's
             per-run constant bias (``bias_sigma_m``; see agrinav_fg.colored).
-        gps_sigma_m: white horizontal sigma, m (None: the receiver's white_noise_sigma_m).
+        gps_sigma_m: white horizontal sigma, m (None: the receiver's white_noise_sigma_m,
+            0.3 m at mean HDOP). 0.6 is measured: on the five drives x three seeds (180 s)
+            0.6 was 0.06 m better in mean relative CEP95 than 0.3 (the per-keyframe model
+            leaves some colored error unexplained; 1.2 trades the field drives for the road)
         gps_white_only_sigma_m: horizontal sigma when colored_noise is False, m (None: the
             receiver's stationary colored sigma combined with its white sigma).
         gps_up_sigma_m: vertical sigma, m (None: the receiver's altitude_sigma_m).
@@ -82,6 +85,15 @@ class FgConfig:
             (0.3: half of that); a tight constraint at the newest keyframe, whose GPS
             velocity arrives a delay later, turns heading error into cross-track drift.
         mag_sigma_rad: calibrated magnetometer heading sigma, rad.
+        delay_refit: re-fit the GPS course delay from the smoother's heading track
+            (agrinav_fg.delay); the stream's delay is used until a turn pins the fit.
+        delay_window_s: courses and headings of this long (s) enter a fit ...
+        delay_refit_period_s: ... made every this many seconds (s) ...
+        delay_search_s: ... over the stream's delay +- this (s, 0.05 s steps) ...
+        delay_min_turn_rad: ... and pinned only when the heading turned this much (rad)
+        delay_min_delta_chi2: ... and the residual sum of squares rises by this many
+            variances 0.3 s either side of the best delay (4: a two-sigma decision, made
+            again every second; 9 pinned the around-field turn only after it, 4 during it).
         mag_huber_k: Huber threshold on magnetometer residuals (sigmas).
 
     Motion model without IMU (GPS-only runs, IMU gaps):
@@ -131,7 +143,7 @@ class FgConfig:
 
     colored_noise: bool = True
     gps_bias_state: bool = True
-    gps_sigma_m: float | None = None
+    gps_sigma_m: float | None = 0.6
     gps_white_only_sigma_m: float | None = None
     gps_up_sigma_m: float | None = None
     gps_huber_k: float = 3.0
@@ -155,6 +167,12 @@ class FgConfig:
     nhc_lateral_sigma_mps: float = 1.0
     nhc_vertical_sigma_mps: float = 0.1
     mag_sigma_rad: float = math.radians(7.0)
+    delay_refit: bool = True
+    delay_window_s: float = 120.0
+    delay_refit_period_s: float = 1.0
+    delay_search_s: float = 1.0
+    delay_min_turn_rad: float = 0.3
+    delay_min_delta_chi2: float = 4.0
     mag_huber_k: float = 1.5
 
     cv_accel_psd_m2ps3: float = 0.5

@@ -284,14 +284,32 @@ def heading_factor(x_key: int, meas_rad: float, sigma_rad: float,
     return gtsam.CustomFactor(noise, [x_key], err)
 
 
+def velocity_covariance_en(course_rad: float, sigma_along_mps: float,
+                           sigma_across_mps: float) -> np.ndarray:
+    """East/North covariance (2, 2), m^2/s^2, of a velocity measured as speed and course:
+    ``sigma_along`` along the course (speed noise), ``sigma_across`` across it (speed times
+    the course noise, rad)."""
+    c, s = math.cos(course_rad), math.sin(course_rad)
+    rot = np.array([[c, -s], [s, c]])
+    return rot @ np.diag([sigma_along_mps ** 2, sigma_across_mps ** 2]) @ rot.T
+
+
 def gps_velocity_factor(x_key: int, v_a_key: int, v_b_key: int, w_b: float,
-                        omega_x_lever: np.ndarray, meas_en_mps: np.ndarray, sigma_mps: float,
+                        omega_x_lever: np.ndarray, meas_en_mps: np.ndarray,
+                        sigma_mps: float | np.ndarray,
                         huber_k: float | None) -> gtsam.CustomFactor:
-    """GPS East/North velocity factor on (pose, v_a, v_b) at weight ``w_b`` between them."""
+    """GPS East/North velocity factor on (pose, v_a, v_b) at weight ``w_b`` between them.
+
+    ``sigma_mps``: isotropic sigma (m/s) or a (2, 2) East/North covariance (m^2/s^2, see
+    :func:`velocity_covariance_en`)."""
     om = np.asarray(omega_x_lever, dtype=float).copy()
     z = np.asarray(meas_en_mps, dtype=float).copy()
     wb = float(w_b)
-    noise = _robust(gtsam.noiseModel.Isotropic.Sigma(2, float(sigma_mps)), huber_k)
+    if np.ndim(sigma_mps) == 2:
+        base = gtsam.noiseModel.Gaussian.Covariance(np.asarray(sigma_mps, dtype=float))
+    else:
+        base = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma_mps))
+    noise = _robust(base, huber_k)
     same = v_a_key == v_b_key
 
     def err(this, values, H):  # noqa: N803

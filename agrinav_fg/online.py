@@ -53,6 +53,7 @@ from agrinav.trajectory import Estimate
 from agrinav_fg import factors as fac
 from agrinav_fg.colored import ColoredNoiseModel
 from agrinav_fg.config import FgConfig
+from agrinav_fg.delay import DelayFit, fit_course_delay
 
 _EPS_T = 1e-9
 
@@ -208,6 +209,9 @@ class FgStreaming:
         self._record = record
         self.counts: dict[str, int] = {}
         self.resets = 0
+        self.delay_fit: DelayFit | None = None  # the last pinned course-delay re-fit
+        self._delay_s: float | None = None  # its delay (kept across resets: the receiver's)
+        self._delay_next_fit_t = -math.inf
         self.estimates: list[Estimate] = []
         self.update_wall_s: list[float] = []  # per keyframe update (benchmarks read it)
         self.graph_all = gtsam.NonlinearFactorGraph() if record else None
@@ -255,6 +259,9 @@ class FgStreaming:
         self._next_kf_t = math.inf
         self._fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self._pre_vel: GpsVelocityRecord | None = None
+        # delay re-fit: (report t, course, speed) and committed (t, heading, yaw rate)
+        self._courses: deque[tuple[float, float, float]] = deque()
+        self._headings: deque[tuple[float, float, float]] = deque()
         self._pre_speed: tuple[float, float] | None = None
 
     def _stamp(self, t: float) -> float:
@@ -426,7 +433,9 @@ class FgStreaming:
         if not self._initialized:
             self._pre_vel = m
             return
-        d = _Delayed(m.t_s - max(m.delay_s, 0.0), m)
+        self._note_course(m)
+        delay = self._delay_s if self._delay_s is not None else m.delay_s
+        d = _Delayed(m.t_s - max(delay, 0.0), m)
         op, last = self._open, self._last
         newest_t = op.t_s if op is not None else last.t_s
         if d.t_s > newest_t + _EPS_T:
@@ -437,6 +446,33 @@ class FgStreaming:
             self._count("GPS velocity older than the smoother window skipped")
         else:
             self._delayed_factor(d, into=op.factors if op is not None else self._late)
+
+    def _note_course(self, m: GpsVelocityRecord) -> None:
+        """Keep forward-driving courses for the delay re-fit and re-fit it every
+        ``delay_refit_period_s`` (see agrinav_fg.delay)."""
+        cfg = self.cfg
+        if not cfg.delay_refit:
+            return
+        last = self._last
+        if m.speed_mps >= cfg.course_min_speed_mps and last is not None and float(
+                last.pose.rotation().matrix()[:, 0] @ last.vel_enu_mps) > 0.0:
+            self._courses.append((m.t_s, m.course_rad, m.speed_mps))
+        while self._courses and self._courses[0][0] < m.t_s - cfg.delay_window_s:
+            self._courses.popleft()
+        if m.t_s < self._delay_next_fit_t or len(self._courses) < 10 or len(self._headings) < 3:
+            return
+        self._delay_next_fit_t = m.t_s + cfg.delay_refit_period_s
+        c = np.asarray(self._courses)
+        h = np.asarray(self._headings)
+        cand = m.delay_s + np.arange(-cfg.delay_search_s, cfg.delay_search_s + 1e-9, 0.05)
+        fit = fit_course_delay(c[:, 0], c[:, 1], c[:, 2], h[:, 0], h[:, 1], h[:, 2],
+                               float(self._r_ant[0]), cand[cand >= 0.0],
+                               cfg.delay_min_turn_rad, cfg.delay_min_delta_chi2)
+        if fit is not None and fit.pinned:
+            if self._delay_s is None or abs(fit.delay_s - self._delay_s) > 1e-9:
+                self._count("GPS course delay re-fitted from the heading track")
+            self._delay_s = fit.delay_s
+            self.delay_fit = fit
 
     def _on_speed(self, m: SpeedRecord) -> None:
         if not m.valid:
@@ -548,8 +584,7 @@ class FgStreaming:
                 np.array([cfg.wheel_scale_prior_sigma, cfg.radar_scale_prior_sigma]))))
             vals.insert(sk, speed_scale)
             stamps[sk] = ts
-        omega = np.asarray(self._imu_last.gyro_tractor_radps, dtype=float) \
-            if self._imu_last is not None else np.zeros(3)
+        omega = self._keyframe_rate(t, bias)
         st = KeyframeState(i, t, pose, vel, bias, colored, omega, speed_scale=speed_scale)
         self._add_unary(f, st)
         self._open = _Open(i, t, f, vals, stamps, st)
@@ -662,9 +697,7 @@ class FgStreaming:
                 np.array([cfg.wheel_scale_rw_per_rths * sd, cfg.radar_scale_rw_per_rths * sd])))
             vals.insert(_sym("s", j), scale)
             stamps[_sym("s", j)] = ts
-        imu = self._imu_last
-        omega = np.asarray(imu.gyro_tractor_radps, dtype=float) if (
-            imu is not None and t - imu.t_s <= cfg.imu_max_gap_s) else np.zeros(3)
+        omega = self._keyframe_rate(t, bias)
         st = KeyframeState(j, t, pose, vel, bias, colored, omega, speed_scale=scale)
         self._add_unary(f, st)
         self._open = _Open(j, t, f, vals, stamps, st)
@@ -676,6 +709,21 @@ class FgStreaming:
                 still.append(d)
         self._delayed = still
         self._begin_interval(st)
+
+    def _keyframe_rate(self, t: float, bias: gtsam.imuBias.ConstantBias | None) -> np.ndarray:
+        """Body rate at a keyframe at ``t`` (rad/s, tractor axes): the last IMU sample minus
+        the gyro bias estimate. The lever-arm terms use it (omega x r): a raw 1 deg/s roll-rate
+        bias times the IMU's 2.6 m height is 0.05 m/s of false lateral speed at the origin."""
+        imu = self._imu_last
+        if imu is None or t - imu.t_s > self._imu_max_gap_s:
+            return np.zeros(3)
+        w = np.asarray(imu.gyro_tractor_radps, dtype=float)
+        return w - np.asarray(bias.gyroscope(), dtype=float) if bias is not None else w
+
+    def _course_sigma_at(self, speed_mps: float) -> float:
+        """Course noise (rad) at a GPS speed (m/s): the receiver's sigma, growing as
+        1/speed below 1 m/s (a slow receiver's course is mostly noise)."""
+        return min(self._course_sigma * max(1.0, 1.0 / max(speed_mps, 1e-2)), math.pi)
 
     def _speed_rows(self, t: float) -> tuple[list[int], list[float], list[float], list[int]]:
         """Forward-speed rows for a keyframe at ``t``: per sensor, the samples since the last
@@ -740,9 +788,16 @@ class FgStreaming:
         # time is noise too, the turn rate for the course and v * rate for the velocity
         rate = abs(float(omega[2]))
         dly = self.cfg.course_delay_sigma_s
+        # speed and course are measured: along the course the speed noise, across it the
+        # speed times the course noise (the receiver's 2 deg is 0.34 m/s across at 9.6 m/s;
+        # an isotropic 0.1 m/s let course noise steer the track sideways on the road)
+        sig_base = self.cfg.gps_vel_sigma_mps
+        sig_across = math.hypot(sig_base, m.speed_mps * rate * dly,
+                                self._course_sigma_at(m.speed_mps) * m.speed_mps)
+        sig_along = math.hypot(sig_base, m.speed_mps * rate * dly)
         into.add(fac.gps_velocity_factor(
             xk, va, vb, w, _cross(omega, self._l_ant), m.vel_en_mps,
-            math.hypot(self.cfg.gps_vel_sigma_mps, m.speed_mps * rate * dly),
+            fac.velocity_covariance_en(m.course_rad, sig_along, sig_across),
             self.cfg.gps_huber_k))
         if m.speed_mps >= self.cfg.course_min_speed_mps:
             # course = heading + atan2(lateral, forward speed of the antenna)
@@ -830,6 +885,11 @@ class FgStreaming:
             self.keyframes_all.append(st)
         self._last = st
         self._window.append((st.t_s, st))
+        if self.cfg.delay_refit:
+            self._headings.append((st.t_s, fac.heading_of(st.pose.rotation().matrix()),
+                                   float(st.omega_radps[2])))
+            while self._headings[0][0] < st.t_s - self.cfg.delay_window_s - 5.0:
+                self._headings.popleft()
         while self._window and self._window[0][0] < st.t_s - self.cfg.lag_s:
             self._window.popleft()
         self.estimates.append(self._estimate(st))

@@ -110,6 +110,36 @@ def test_heading_and_gps_velocity_jacobians(rng):
                                       rng.normal(0, 2, 2), 0.3, None), v)
         check(fac.gps_velocity_factor(X[0], V[0], V[0], 1.0, rng.normal(0, 0.2, 3),
                                       rng.normal(0, 2, 2), 0.3, None), v)
+        cov = fac.velocity_covariance_en(rng.uniform(-np.pi, np.pi), 0.1, 0.4)
+        check(fac.gps_velocity_factor(X[0], V[0], V[1], 0.7, rng.normal(0, 0.2, 3),
+                                      rng.normal(0, 2, 2), cov, None), v)
+
+
+def test_velocity_covariance_is_along_and_across_the_course():
+    course = np.deg2rad(30.0)
+    cov = fac.velocity_covariance_en(course, 0.1, 0.5)
+    along = np.array([np.cos(course), np.sin(course)])
+    across = np.array([-np.sin(course), np.cos(course)])
+    assert along @ cov @ along == pytest.approx(0.01)
+    assert across @ cov @ across == pytest.approx(0.25)
+    assert along @ cov @ across == pytest.approx(0.0, abs=1e-12)
+
+
+def test_gps_velocity_covariance_weights_the_across_component_less():
+    # one velocity key between a prior and a GPS velocity with a 10x larger across sigma:
+    # the estimate takes the measurement along the course and stays near the prior across
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.PriorFactorVector(V[0], np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 0.1)))
+    g.add(gtsam.PriorFactorPose3(X[0], gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)))
+    z = np.array([1.0, 1.0])  # along East 1 m/s, across (North) 1 m/s for course 0
+    g.add(fac.gps_velocity_factor(X[0], V[0], V[0], 1.0, np.zeros(3), z,
+                                  fac.velocity_covariance_en(0.0, 0.01, 1.0), None))
+    init = gtsam.Values()
+    init.insert(V[0], np.zeros(3))
+    init.insert(X[0], gtsam.Pose3())
+    est = gtsam.GaussNewtonOptimizer(g, init).optimize().atVector(V[0])
+    assert est[0] == pytest.approx(1.0 / (1.0 + 0.01 ** 2 / 0.1 ** 2), rel=1e-6)  # ~0.99
+    assert est[1] == pytest.approx(1.0 / (1.0 + 1.0 / 0.1 ** 2), rel=1e-6)  # ~0.0099
 
 
 def test_colored_and_cv_jacobians(rng):

@@ -1,5 +1,6 @@
 """On simulated runs of every scenario the smoother's relative CEP95 (sigma 120 s, the
-comparison harness's metrics) is at least as good as the EKF's on the same run."""
+comparison harness's metrics) is at least as good as the EKF's on the same run, with a
+margin (measured at seed 3, 180 s: 0.08-0.34 m; see the closing note of issue 5)."""
 
 from __future__ import annotations
 
@@ -11,15 +12,8 @@ pytest.importorskip("agrinav_ekf")
 from agrinav.runformat import ReadReport, Run  # noqa: E402
 from compare.runner import compare_stream, prepare_stream, reference_of  # noqa: E402
 
-# Known shortfall (issue 5, open): at the default 1 Hz keyframes the smoother loses to the
-# improved EKF on parallel-ii (by ~0.07 m) and on road (by ~1.2 m: a sideways drift of up to
-# 5.7 m with the colored-noise states). 2 Hz keyframes win on all five but run below the
-# 200x speed target and a smoother reset then becomes indeterminate within the lag. strict:
-# the day these pass, the marks must go.
-_SHORT = pytest.mark.xfail(strict=True, reason="issue 5: fg not yet >= EKF on this drive at "
-                                               "1 Hz keyframes (see the closing note)")
-SCENARIOS = ("parallel-i", pytest.param("parallel-ii", marks=_SHORT), "around-field", "random",
-             pytest.param("road", marks=_SHORT))
+SCENARIOS = ("parallel-i", "parallel-ii", "around-field", "random", "road")
+MARGIN_M = 0.03  # fg must be at least this much better (the bar rises with the EKF)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -33,4 +27,4 @@ def test_fg_relative_cep95_at_least_as_good_as_ekf(scenario):
     assert not failed, failed
     fg, ekf, gps = (comp.scores[n].relative.cep95_m for n in ("fg", "ekf", "gps"))
     print(f"{scenario}: relative CEP95 fg {fg:.2f} m, ekf {ekf:.2f} m, gps {gps:.2f} m")
-    assert fg <= ekf
+    assert fg <= ekf - MARGIN_M

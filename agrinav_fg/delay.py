@@ -1,0 +1,95 @@
+"""The GPS course delay re-fitted from the smoother's own heading track.
+
+The receiver reports speed and course that describe the antenna's motion ``delay`` earlier
+(paper Section III.A). The front end hands a delay (calibrated on the run or the receiver
+model's nominal one); when that is off, every turn puts a velocity error of ``dv/dt *
+error`` into the GPS velocity factors, and a U-turn at speed ``v`` shifts the integrated
+track by about ``2 v error`` (1.2 m at 1.7 m/s for 0.34 s), which the colored-noise states
+then carry for a minute. The smoother's heading is gyro-driven between keyframes, so the
+timing of its turns is right even when its absolute heading is a little off: the course
+residual against the heading read ``delay`` earlier is smallest at the true delay. Only a
+change of turn rate tells a delay from a heading offset (at a constant rate they are the
+same), so the offset is removed per candidate, and a fit is *pinned* only by a turn with a
+clear minimum: a straight drive or a steady circle keeps the delay it was given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DelayFit:
+    """Result of :func:`fit_course_delay`.
+
+    Attributes:
+        delay_s: the delay with the smallest course residual, s.
+        pinned: True when the data decide it (a turn in the window and a clear minimum).
+        rms_rad: course residual RMS at ``delay_s``, rad.
+        turn_rad: heading change spanned by the window, rad.
+    """
+
+    delay_s: float
+    pinned: bool
+    rms_rad: float
+    turn_rad: float
+
+
+def fit_course_delay(t_report_s: np.ndarray, course_rad: np.ndarray, speed_mps: np.ndarray,
+                     t_heading_s: np.ndarray, heading_rad: np.ndarray,
+                     yaw_rate_radps: np.ndarray, antenna_x_m: float,
+                     candidates_s: np.ndarray, min_turn_rad: float = 0.8,
+                     min_delta_chi2: float = 9.0) -> DelayFit | None:
+    """Grid search of the course delay against a heading track.
+
+    Args:
+        t_report_s: (K,) report times of the courses, s.
+        course_rad: (K,) GPS courses as ENU headings, rad (moving forward).
+        speed_mps: (K,) GPS speeds, m/s (the antenna's lateral speed is yaw rate times
+            ``antenna_x_m``, so course = heading + atan2(rate * x, speed)).
+        t_heading_s: (N,) increasing times of the heading track, s.
+        heading_rad: (N,) heading estimates, rad (CCW from East).
+        yaw_rate_radps: (N,) yaw rates at those times, rad/s.
+        antenna_x_m: antenna's forward lever arm from the tractor origin, m.
+        candidates_s: (M,) delays to try, s.
+        min_turn_rad: the heading must span this much in the window to pin the delay.
+        min_delta_chi2: the residual sum of squares 0.3 s away from the best delay (either
+            side) must exceed the best one by this many residual variances (9: a
+            three-sigma decision).
+
+    Returns: the fit, or None when fewer than 10 courses fall inside the heading track.
+    """
+    th = np.asarray(t_heading_s, dtype=float)
+    if th.size < 3:
+        return None
+    psi = np.unwrap(np.asarray(heading_rad, dtype=float))
+    cand = np.asarray(candidates_s, dtype=float)
+    t_desc = np.asarray(t_report_s, dtype=float)[:, None] - cand[None, :]  # (K, M)
+    inside = (t_desc >= th[0]) & (t_desc <= th[-1])
+    use = inside.all(axis=1)
+    if int(use.sum()) < 10:
+        return None
+    t_desc = t_desc[use]
+    psi_at = np.interp(t_desc, th, psi)
+    rate_at = np.interp(t_desc, th, np.asarray(yaw_rate_radps, dtype=float))
+    spd = np.maximum(np.asarray(speed_mps, dtype=float)[use], 0.1)[:, None]
+    pred = psi_at + np.arctan2(rate_at * antenna_x_m, spd)
+    res = (np.asarray(course_rad, dtype=float)[use, None] - pred + np.pi) % (2 * np.pi) - np.pi
+    # a constant heading offset is no evidence of a delay (and at a constant turn rate a
+    # delay is one): remove each candidate's median residual
+    res = (res - np.median(res, axis=0) + np.pi) % (2 * np.pi) - np.pi
+    # a robust mean square: course outliers (slow receivers) must not choose the delay
+    ss = np.sum(np.minimum(res ** 2, np.deg2rad(10.0) ** 2), axis=0)
+    ms = ss / res.shape[0]
+    k = int(np.argmin(ms))
+    turn = float(np.ptp(psi[(th >= t_desc.min()) & (th <= t_desc.max())])) \
+        if np.any((th >= t_desc.min()) & (th <= t_desc.max())) else 0.0
+    step = float(np.median(np.diff(cand))) if cand.size > 1 else 1.0
+    off = max(1, int(round(0.3 / step)))
+    lo, hi = ss[max(k - off, 0)], ss[min(k + off, cand.size - 1)]
+    interior = off <= k < cand.size - off
+    pinned = bool(interior and turn >= min_turn_rad
+                  and min(lo, hi) - ss[k] >= min_delta_chi2 * max(ms[k], 1e-12))
+    return DelayFit(float(cand[k]), pinned, float(np.sqrt(ms[k])), turn)

@@ -1,0 +1,88 @@
+"""The GPS course delay re-fit against a heading track (agrinav_fg.delay) and its use in the
+online smoother."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agrinav.backend import StreamSetup
+from agrinav_fg import FgConfig, FgStreaming
+from agrinav_fg.delay import fit_course_delay
+
+
+def _turning_track(delay_s: float, seed: int = 0, turn: bool = True):
+    """Heading track at 1 Hz with a 180 deg turn between 40 s and 65 s, and courses that
+    describe the heading ``delay_s`` earlier, with 2 deg noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 120.0, 1.0)
+    rate = np.where((t >= 40.0) & (t < 65.0), np.pi / 25.0, 0.0) if turn else np.zeros_like(t)
+    psi = 0.4 + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]))])
+    t_fine = np.arange(0.0, 120.0, 0.01)
+    psi_f = np.interp(t_fine, t, psi)
+    rep = t[5:]
+    course = np.interp(rep - delay_s, t_fine, psi_f) + rng.normal(0, np.deg2rad(2.0), rep.size)
+    return rep, course, np.full(rep.size, 2.0), t, psi, rate
+
+
+def test_delay_fit_recovers_the_true_delay_through_a_turn():
+    rep, course, speed, t, psi, rate = _turning_track(2.0, seed=1)
+    cand = 1.6 + np.arange(-1.0, 1.0001, 0.05)  # the stream says 1.6 s, the truth is 2.0 s
+    fit = fit_course_delay(rep, course, speed, t, psi, rate, 0.0, cand)
+    assert fit is not None and fit.pinned
+    assert fit.delay_s == pytest.approx(2.0, abs=0.1)
+    assert fit.rms_rad == pytest.approx(np.deg2rad(2.0), rel=0.3)
+
+
+def test_delay_fit_is_not_pinned_on_a_straight_drive():
+    rep, course, speed, t, psi, rate = _turning_track(2.0, seed=2, turn=False)
+    fit = fit_course_delay(rep, course, speed, t, psi, rate, 0.0,
+                           1.6 + np.arange(-1.0, 1.0001, 0.05))
+    assert fit is not None and not fit.pinned
+
+
+def test_delay_fit_needs_courses_inside_the_track():
+    rep, course, speed, t, psi, rate = _turning_track(2.0)
+    assert fit_course_delay(rep[:5], course[:5], speed[:5], t, psi, rate, 0.0,
+                            np.array([1.5, 2.0])) is None
+
+
+def test_delay_fit_ignores_a_constant_heading_offset_and_a_steady_circle():
+    rep, course, speed, t, psi, rate = _turning_track(2.0, seed=3)
+    cand = 2.0 + np.arange(-1.0, 1.0001, 0.05)
+    fit = fit_course_delay(rep, course, speed, t, psi + np.deg2rad(3.0), rate, 0.0, cand)
+    assert fit is not None and fit.pinned and fit.delay_s == pytest.approx(2.0, abs=0.1)
+    # a steady circle: a delay is a heading offset, nothing to pin
+    t_c = np.arange(0.0, 100.0, 1.0)
+    psi_c = 0.05 * t_c
+    rng = np.random.default_rng(5)
+    course_c = psi_c[5:] - 0.05 * 2.0 + rng.normal(0, np.deg2rad(2.0), t_c.size - 5)
+    fit_c = fit_course_delay(t_c[5:], course_c, np.full(t_c.size - 5, 2.0), t_c, psi_c,
+                             np.full(t_c.size, 0.05), 0.0, cand)
+    assert fit_c is not None and not fit_c.pinned
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_online_smoother_refits_the_front_ends_delay_on_a_simulated_drive():
+    # around-field, seed 3: the front end's fit of the delay on this short drive is 1.66 s
+    # (the receiver's true 2.0 s); one headland turn pins the smoother's re-fit
+    sim_mod = pytest.importorskip("agrinav.sim")
+    from agrinav.runformat import ReadReport, Run
+    from compare.runner import prepare_stream
+
+    sim = sim_mod.simulate("around-field", 180.0, seed=3)
+    run = Run("af.mcap", sim.vehicle, dict(sim.topics), sim.metadata, ReadReport())
+    stream, _ = prepare_stream(run)
+    truth = float(sim.truth.gps_course_delay_s)
+    given = float(np.atleast_1d(stream.gps_vel.delay_s)[0])
+    assert abs(given - truth) > 0.25  # the case this guards
+    eng = FgStreaming(StreamSetup.of(stream))
+    for rec in stream.records():
+        eng.push(rec)
+    assert eng.delay_fit is not None and eng.delay_fit.pinned
+    assert eng.delay_fit.delay_s == pytest.approx(truth, abs=0.12)
+    assert eng.counts["GPS course delay re-fitted from the heading track"] >= 1
+    off = FgStreaming(StreamSetup.of(stream), config=FgConfig(delay_refit=False))
+    for rec in stream.records():
+        off.push(rec)
+    assert off.delay_fit is None
