@@ -93,6 +93,9 @@ class EkfConfig:
             heading.
         gyro_bias_tau_s: forgetting time of the yaw-rate bias tracked from the GPS course
             (:mod:`agrinav_ekf.gyro_bias`), s; 0 disables it.
+        q_heading_untracked_rad: heading sigma (rad per sqrt(s)) while the gyro-bias
+            tracker has no estimate yet (the front end's bias may be off by a degree per
+            second when it saw no standstill); None: ``q_heading_rad`` throughout.
         gyro_bias_min_span_s: spread of course times needed before the tracked bias is
             used, s.
         gyro_bias_min_speed_mps: courses below this speed do not enter the tracker, m/s.
@@ -149,7 +152,8 @@ class EkfConfig:
     mag_max_rate_hz: float = 1.0
     mag_course_holdoff_s: float = 0.0
     gyro_bias_tau_s: float = 0.0
-    gyro_bias_min_span_s: float = 60.0
+    q_heading_untracked_rad: float | None = None
+    gyro_bias_min_span_s: float = 15.0
     gyro_bias_min_speed_mps: float = 1.5
     use_gps_velocity: bool = True
     use_gps_course: bool = True
@@ -172,6 +176,30 @@ class EkfConfig:
     init_min_displacement_m: float = 15.0
     init_max_wait_s: float = 30.0
     init_parked_speed_mps: float = 0.3
+
+    @staticmethod
+    def tracked_gyro() -> EkfConfig:
+        """The named tuning ``tracked-gyro``: the paper's model and Table II, with the yaw
+        gyro's remaining bias tracked from the GPS course and Table I's heading and
+        position noise refitted to what that leaves (chosen on the simulated drives,
+        3 seeds x 900 s, against truth):
+
+        - ``gyro_bias_tau_s`` 300 s: the bias left after a few seconds of standstill
+          (0.03-0.08 deg/s, and the whole 0.5-1 deg/s turn-on bias when the front end saw
+          no standstill) is followed, so the heading only has to absorb the gyro's noise:
+          ``q_heading_rad`` 0.001 rad per sqrt(s) (Table I's 0.017 lets the heading wander
+          1 deg per sqrt(s), and the GPS fixes' colored wander then drags it by 2-3 deg);
+          Table I's 0.017 stays until the tracker has a bias
+          (``q_heading_untracked_rad``).
+        - ``q_pos_m`` 0.15 m per sqrt(s) horizontally plus ``q_pos_per_speed`` 0.03 per
+          sqrt(s) times the speed: stiffer dead reckoning at field speeds (the filter
+          passes less of the receiver's 37-64 s colored error), as loose as Table I's
+          0.3 at road speed (10 m/s), where a tenth of a degree of heading moves the
+          tractor sideways by a metre a minute.
+        """
+        return EkfConfig(q_pos_m=(0.15, 0.15, 0.05), q_pos_per_speed=0.03,
+                         q_heading_rad=0.001, q_heading_untracked_rad=0.017,
+                         gyro_bias_tau_s=300.0)
 
     def __post_init__(self) -> None:
         check_nonnegative_numbers(self)

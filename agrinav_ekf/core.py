@@ -205,6 +205,7 @@ class EkfCore:
         self.q_vel = np.square(np.asarray(config.q_vel_mps, dtype=float))
         self.q_psi = config.q_heading_rad**2
         self.q_pos_speed = config.q_pos_per_speed**2
+        self.q_psi_extra = 0.0  # rad^2/s on top of q_psi, set by the filter (gyro bias)
         self.segments = SegmentModel(layout, self.q_pos, self.q_vel, self.q_psi,
                                      config.colored_exact_phi)
         c = config
@@ -234,7 +235,8 @@ class EkfCore:
         x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
         self.x = x
         p = self.p
-        p[PSI, PSI] += 0.5 * self.q_psi * t_s  # the start half of the heading noise
+        # the start half of the heading noise (and any extra, all at the start)
+        p[PSI, PSI] += (0.5 * self.q_psi + self.q_psi_extra) * t_s
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
         self.p = f @ p @ f.T + q0
         if self.q_pos_speed:  # EkfConfig.q_pos_per_speed: horizontal noise grows with v
@@ -254,6 +256,9 @@ class EkfCore:
             dq = self.q_pos_speed * (x[3] * x[3] + x[4] * x[4]) * t_s
             q[0, 0] += dq
             q[1, 1] += dq
+        if self.q_psi_extra:  # the value now (the smoother runs after the forward pass)
+            g = f[:, PSI]
+            q += self.q_psi_extra * t_s * np.outer(g, g)
         return f, q
 
     # ---------------------------------------------------------------- updates

@@ -77,6 +77,15 @@ def gps_velocity_at_origin(vel_en_mps: np.ndarray, yaw_rate_radps: float, psi_ra
     return np.array([ve, vn]), math.hypot(ve, vn), math.atan2(vn, ve)
 
 
+def untracked_heading_noise(cfg: EkfConfig) -> float:
+    """Heading noise added (rad^2/s) while the gyro-bias tracker has no estimate yet:
+    ``q_heading_untracked_rad^2 - q_heading_rad^2`` when tracking, else 0."""
+    u = cfg.q_heading_untracked_rad
+    if not cfg.gyro_bias_tau_s > 0 or u is None:
+        return 0.0
+    return max(u * u - cfg.q_heading_rad**2, 0.0)
+
+
 def mag_slots(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
     """Slot number of each magnetometer time; one heading per slot is used."""
     return np.floor(np.asarray(t_s) * rate_hz).astype(np.int64)
@@ -187,15 +196,16 @@ def _yaw_integral(imu: _Imu, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def gyro_bias_track(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
     """The tracked yaw-rate bias (:class:`~agrinav_ekf.gyro_bias.GyroBiasTracker`) after
-    each GPS velocity: (times s, bias rad/s), the bias holding from its time on. Empty when
-    disabled or without an IMU or GPS velocity. A scalar loop over the GPS epochs (1 Hz),
-    the same recursion the streaming filter runs."""
+    each GPS velocity: (times s, bias rad/s, time the tracker became active s or inf), the
+    bias holding from its time on. Empty when disabled or without an IMU or GPS velocity.
+    A scalar loop over the GPS epochs (1 Hz), the same recursion the streaming filter
+    runs."""
     v = stream.gps_vel
     isv = np.flatnonzero(ev.kind == GPS_VEL)
     if not cfg.gyro_bias_tau_s > 0 or v is None or not isv.size or imu.t_s.size < 2:
-        return np.zeros(0), np.zeros(0)
+        return np.zeros(0), np.zeros(0), math.inf
     delay = max(v.delay_s, 0.0)
     tv = ev.t_s[isv]
     rows = ev.row[isv]
@@ -217,12 +227,15 @@ def gyro_bias_track(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfC
     tr = GyroBiasTracker(cfg.gyro_bias_tau_s, cfg.gyro_bias_min_span_s,
                          cfg.gyro_bias_min_speed_mps)
     out = np.zeros(tv.size)
+    t_active = math.inf
     for i in range(tv.size):
         r = rows[i]
         crs = float(v.course_rad[r])
         _, spd, crs = gps_velocity_at_origin(v.vel_en_mps[r], float(omega[i]), crs, lever[i])
         out[i] = tr.add(float(tv[i]), crs, float(w_b[i]), spd, bool(rev[i]))
-    return tv, out
+        if tr.active and t_active == math.inf:
+            t_active = float(tv[i])
+    return tv, out, t_active
 
 
 def _start(stream: MeasurementStream, ev: _Events, imu: _Imu, cfg: EkfConfig,
@@ -309,7 +322,7 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     layout = layout_for(stream.receiver, cfg)
     ev = _events(stream, cfg, counts)
     imu = _Imu.of(stream, counts)
-    bias_t, bias_v = gyro_bias_track(stream, ev, imu, cfg)
+    bias_t, bias_v, bias_from_s = gyro_bias_track(stream, ev, imu, cfg)
     init, first = _start(stream, ev, imu, cfg, layout)
     if first > 1:
         counts.bump("skipped", "before start-up", first - 1)
@@ -410,8 +423,11 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     ra_v = ra.speed_mps.tolist() if ra is not None else []
     ne = len(kinds)
     e = 0
+    untracked = untracked_heading_noise(cfg)
     for j in range(m):  # per node: one closed-form predict, then that node's updates
         if j:
+            if untracked:  # more heading noise until the gyro bias is tracked
+                core.q_psi_extra = untracked if nodes[j - 1] < bias_from_s else 0.0
             core.predict(dt_s[j], dpsi[j], dv_l[j], dp_l[j])
             core.t_s = float(nodes[j])
         if keep:

@@ -41,6 +41,7 @@ class GyroBiasTracker:
         self.min_span_s = min_span_s
         self.min_speed_mps = min_speed_mps
         self.bias_radps = 0.0
+        self.active = False
         self._t: float | None = None
         self._e: float | None = None
         # weighted sums over u = t_i - t_now: sum w, sum w u, sum w u^2, sum w e, sum w u e
@@ -77,4 +78,5 @@ class GyroBiasTracker:
             # slope of e(t) = heading offset + integral of (true rate - measured rate):
             # the measured rate reads high by b when e falls, so b = -slope
             self.bias_radps = -(self._s0 * self._sue - self._s1 * self._se) / den
+            self.active = True
         return self.bias_radps

@@ -27,7 +27,12 @@ from agrinav.stream import (
 from agrinav.trajectory import Estimate
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
-from agrinav_ekf.filter import antenna_lever_level_m, gps_velocity_at_origin, layout_for
+from agrinav_ekf.filter import (
+    antenna_lever_level_m,
+    gps_velocity_at_origin,
+    layout_for,
+    untracked_heading_noise,
+)
 from agrinav_ekf.gyro_bias import GyroBiasTracker
 from agrinav_ekf.model import PSI, cumulative_inputs, segment_increments
 
@@ -64,6 +69,7 @@ class EkfStreaming:
                                       c.gyro_bias_min_speed_mps)
                       if c.gyro_bias_tau_s > 0 else None)
         self._last_wheel_mps: float | None = None
+        self._untracked = untracked_heading_noise(c)
         self._next_out = math.inf
         self._latest: Estimate | None = None
         self._mag_slot: int | None = None
@@ -91,6 +97,8 @@ class EkfStreaming:
         dts = np.array([dt])
         w, a, pa = cumulative_inputs(dts, acc, yaw)
         if self.core is not None:
+            if self._untracked:  # more heading noise until the gyro bias is tracked
+                self.core.q_psi_extra = 0.0 if self._gyro.active else self._untracked  # type: ignore[union-attr]
             inc = segment_increments(w, a, pa, np.array([0.0, dt]), _I0, _I1)
             self.core.predict(dt, float(inc.dpsi_rad[0]), inc.dv_mps[0], inc.dp_m[0])
             self.core.t_s = t_s

@@ -1,7 +1,10 @@
 """The registry of estimators by name, reached only through agrinav.backend's protocols.
 
-Names: ``gps`` (raw GPS, lever arm removed), ``ekf``, ``ekf-smooth`` (EKF + RTS pass),
-``fg`` (fixed-lag smoother, online), ``fg-batch`` (whole-run smoothing). Back-end packages
+Names: ``gps`` (raw GPS, lever arm removed), ``ekf`` (the paper's Tables I-II),
+``ekf-tracked`` (the same EKF with the named tuning
+:meth:`agrinav_ekf.EkfConfig.tracked_gyro`: yaw-gyro bias tracked from the GPS course, Table
+I refitted to it), ``ekf-smooth`` (EKF + RTS pass), ``fg`` (fixed-lag smoother, online),
+``fg-batch`` (whole-run smoothing). Back-end packages
 are imported lazily so that a missing optional back end fails only when it is asked for.
 """
 
@@ -15,8 +18,8 @@ from agrinav.errors import InputError
 from agrinav.stream import MeasurementStream
 from agrinav.trajectory import Trajectory
 
-BACKENDS: tuple[str, ...] = ("gps", "ekf", "ekf-smooth", "fg", "fg-batch")
-STREAMING_BACKENDS: tuple[str, ...] = ("ekf", "fg")
+BACKENDS: tuple[str, ...] = ("gps", "ekf", "ekf-tracked", "ekf-smooth", "fg", "fg-batch")
+STREAMING_BACKENDS: tuple[str, ...] = ("ekf", "ekf-tracked", "fg")
 
 
 def batch_backend(name: str, lag_s: float | None = None) -> BatchEstimator:
@@ -29,6 +32,12 @@ def batch_backend(name: str, lag_s: float | None = None) -> BatchEstimator:
         from agrinav_ekf import EkfBackend
 
         return EkfBackend(smooth=name == "ekf-smooth")
+    if name == "ekf-tracked":
+        from agrinav_ekf import EkfBackend, EkfConfig
+
+        est = EkfBackend(config=EkfConfig.tracked_gyro())
+        est.name = name
+        return est
     if name in ("fg", "fg-batch"):
         from agrinav_fg import FgBackend
 
@@ -38,11 +47,14 @@ def batch_backend(name: str, lag_s: float | None = None) -> BatchEstimator:
 
 def streaming_backend(name: str, setup: StreamSetup, lag_s: float | None = None
                       ) -> StreamingEstimator:
-    """A streaming estimator by name (``ekf`` or ``fg``)."""
-    if name == "ekf":
-        from agrinav_ekf import EkfStreaming
+    """A streaming estimator by name (``ekf``, ``ekf-tracked`` or ``fg``)."""
+    if name in ("ekf", "ekf-tracked"):
+        from agrinav_ekf import EkfConfig, EkfStreaming
 
-        return EkfStreaming(setup)
+        cfg = EkfConfig.tracked_gyro() if name == "ekf-tracked" else None
+        st = EkfStreaming(setup, cfg)
+        st.name = name
+        return st
     if name == "fg":
         from agrinav_fg import FgStreaming
 

@@ -65,7 +65,8 @@ def test_filter_tracks_the_synthetic_gyro_bias_and_heading_improves(synth, synth
     tracked = replace(base, gyro_bias_tau_s=300.0, gyro_bias_min_span_s=15.0)
     ev = ekf_filter._events(stream, tracked, ekf_filter.UpdateCounts())
     imu = ekf_filter._Imu.of(stream, ekf_filter.UpdateCounts())
-    bt, bv = ekf_filter.gyro_bias_track(stream, ev, imu, tracked)
+    bt, bv, t_on = ekf_filter.gyro_bias_track(stream, ev, imu, tracked)
+    assert 40.0 < t_on < 120.0
     print(f"tracked bias at the end {bv[-1] * 1e3:.3f} mrad/s (true 1.000)")
     assert abs(bv[-1] - 0.001) < 0.0002
 

@@ -1,0 +1,58 @@
+"""The tracked-gyro EKF in the registry and as the EKF the suite judges against Table III."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from agrinav.backend import StreamSetup
+from agrinav_ekf import EkfConfig
+from compare import backends as be
+from compare import suite as su
+
+
+def _spread(*v: float) -> su.Spread:
+    return su.Spread.of(list(v))
+
+
+def _drive(rel: dict[str, float]) -> su.DriveSummary:
+    return su.DriveSummary(
+        "random", su.PAPER_TABLE_III["random"],
+        abs_pct={k: _spread(40.0) for k in rel}, rel_pct={k: _spread(v) for k, v in rel.items()},
+        abs_cep95_m={}, rel_cep95_m={}, by_sigma={},
+        heading_95_deg={k: _spread(1.0) for k in rel}, failures={})
+
+
+def test_registry_gives_the_named_tuning(sim_run):
+    est = be.batch_backend("ekf-tracked")
+    assert est.name == "ekf-tracked"
+    assert est.config == EkfConfig.tracked_gyro()
+    assert est.config.gyro_bias_tau_s > 0 and est.config.q_heading_rad < EkfConfig().q_heading_rad
+    assert be.batch_backend("ekf").config == EkfConfig()  # the paper's defaults stay
+    from agrinav.runformat import read_run
+    from compare.runner import prepare_stream
+
+    stream, _ = prepare_stream(read_run(sim_run))
+    st = be.streaming_backend("ekf-tracked", StreamSetup.of(stream))
+    assert st.name == "ekf-tracked" and st.cfg == EkfConfig.tracked_gyro()
+
+
+def test_suite_judges_the_tracked_ekf_and_reports_the_paper_one_beside_it():
+    backends = ("gps", "ekf", "ekf-tracked", "fg")
+    # random: paper 75.7, allowed down to 65.7
+    lines, short = su.judge(_drive({"ekf": 50.0, "ekf-tracked": 70.0, "fg": 60.0}), backends)
+    text = "\n".join(lines)
+    assert not short
+    assert "ekf-tracked" in lines[0] and "— met" in lines[0]
+    assert "falls short of the paper's 75.7 % by 25.7 pp" in text
+    assert "not judged" in text
+    assert "smoother (fg) relative improvement 60.0 % >= EKF's 50.0 %" in text  # vs ekf
+    lines, short = su.judge(_drive({"ekf": 70.0, "ekf-tracked": 60.0, "fg": 80.0}), backends)
+    assert short  # the judged one is short, whatever the paper-tuned one does
+    assert su.judged_ekf(("gps", "ekf")) == "ekf"
+    assert su.judged_ekf(("gps", "fg")) is None
+
+
+def test_tracked_tuning_is_a_valid_config():
+    cfg = EkfConfig.tracked_gyro()
+    assert replace(cfg) == cfg
+    assert cfg.q_heading_untracked_rad == EkfConfig().q_heading_rad
