@@ -230,8 +230,8 @@ class EkfCore:
                 ) -> None:
         """Propagate over a segment of ``t_s`` seconds with the given input increments
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
-        v2 = self.x[3] * self.x[3] + self.x[4] * self.x[4]
-        x, f, q0 = self.segments.step(self.x, t_s, dpsi_rad, dv_mps, dp_m)
+        x0 = self.x
+        x, f, q0 = self.segments.step(x0, t_s, dpsi_rad, dv_mps, dp_m)
         x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
         self.x = x
         p = self.p
@@ -240,7 +240,7 @@ class EkfCore:
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
         self.p = f @ p @ f.T + q0
         if self.q_pos_speed:  # EkfConfig.q_pos_per_speed: horizontal noise grows with v
-            dq = self.q_pos_speed * v2 * t_s
+            dq = self.q_pos_speed * (x0[3] * x0[3] + x0[4] * x0[4]) * t_s
             self.p[0, 0] += dq
             self.p[1, 1] += dq
         self.t_s += t_s
