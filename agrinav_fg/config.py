@@ -54,7 +54,10 @@ class FgConfig:
         gps_huber_k: Huber threshold on the whitened GPS residual (sigmas).
         gps_max_age_s: fixes repeated longer than this (s) are skipped (counted).
         colored_eig_floor: relative eigenvalue floor for the colored-noise covariances
-            (their Qd is nearly rank one over a short step).
+            (their Qd is nearly rank one over a short step, and the bias state has no
+            driving noise at all). 1e-5: at 1e-7 a chain restarted after a solver reset
+            at 2 Hz keyframes threw "indeterminate linear system" each time its first keys
+            were marginalized (every lag + step); same accuracy on the five drives.
 
     Velocity and heading:
         gps_vel_sigma_mps: GPS East/North velocity sigma, m/s (0.1: the receiver's 0.08 m/s
@@ -148,7 +151,7 @@ class FgConfig:
     gps_up_sigma_m: float | None = None
     gps_huber_k: float = 3.0
     gps_max_age_s: float = 1.5
-    colored_eig_floor: float = 1e-7
+    colored_eig_floor: float = 1e-5
 
     gps_vel_sigma_mps: float = 0.1
     course_sigma_rad: float | None = None

@@ -127,8 +127,10 @@ def test_bad_records_are_counted_not_fatal(drive_120):
     assert eng.latest() is not None and eng.resets == 0
 
 
-def test_solver_exception_resets_and_recovers(drive_120, monkeypatch):
-    eng = FgStreaming(StreamSetup.of(drive_120.stream))
+@pytest.mark.parametrize("rate_hz", [1.0, 2.0])
+def test_solver_exception_resets_and_recovers(drive_120, rate_hz):
+    cfg = FgConfig(keyframe_rate_hz=rate_hz)
+    eng = FgStreaming(StreamSetup.of(drive_120.stream), config=cfg)
     recs = list(drive_120.stream.records())
     for r in recs[:4000]:
         eng.push(r)
@@ -148,11 +150,13 @@ def test_solver_exception_resets_and_recovers(drive_120, monkeypatch):
 
     eng._smoother = Failing(eng._smoother)
     n_before = len(eng.estimates)
-    for r in recs[4000:8000]:
+    # the rest of the drive (90 s): the restarted chain's first keys are marginalized
+    # several times over (lag 10 s + step 5 s) without another reset
+    for r in recs[4000:]:
         eng.push(r)
     assert eng.resets == 1 and eng.counts["smoother resets"] == 1
     assert isinstance(eng._smoother, real)
-    assert len(eng.estimates) > n_before + 15 * FgConfig().keyframe_rate_hz
+    assert len(eng.estimates) > n_before + 80 * rate_hz
     t = np.array([e.t_s for e in eng.estimates])
     assert np.all(np.diff(t) > 0)
     last = eng.latest()
