@@ -291,9 +291,13 @@ def judge(d: DriveSummary, backends: tuple[str, ...]) -> tuple[list[str], bool]:
                 lines.append(f"{label}: no relative figure "
                              f"({'; '.join(_why(d, name, target))}){tail}")
             elif r.mean >= target:
+                spare = r.mean - target
+                fragile = (f"; but the margin ({spare:.1f} pp) is inside the spread over "
+                           f"seeds (±{r.std:.1f} pp): other seeds may fall short"
+                           if r.n > 1 and r.std > spare else "")
                 lines.append(f"{label} relative improvement {r.text()} % vs the paper's "
                              f"{d.paper[1]:.1f} %: within {ACCEPT_MARGIN_PP:g} pp or better"
-                             + (" — met" if name == judged else tail))
+                             + (" — met" if name == judged else tail) + fragile)
             else:
                 short = short or name == judged
                 lines.append(f"{label} relative improvement {r.text()} % falls short of the "

@@ -56,3 +56,14 @@ def test_tracked_tuning_is_a_valid_config():
     cfg = EkfConfig.tracked_gyro()
     assert replace(cfg) == cfg
     assert cfg.q_heading_untracked_rad == EkfConfig().q_heading_rad
+
+
+def test_a_met_figure_inside_the_seed_spread_is_called_fragile():
+    d = su.DriveSummary(
+        "road", su.PAPER_TABLE_III["road"], abs_pct={}, abs_cep95_m={}, rel_cep95_m={},
+        rel_pct={"ekf-tracked": _spread(20.0, 60.0, 50.0)}, by_sigma={}, heading_95_deg={},
+        failures={})
+    lines, short = su.judge(d, ("gps", "ekf-tracked"))
+    assert not short  # mean 43.3 >= 37.4
+    assert "— met; but the margin (5.9 pp) is inside the spread over seeds (±20.8 pp)" \
+        in lines[0]
