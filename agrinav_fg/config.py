@@ -35,7 +35,8 @@ class FgConfig:
         integration_sigma_m: preintegration position integration noise density.
         init_accel_bias_sigma_mps2, init_gyro_bias_sigma_radps: bias priors at start.
         imu_integration_step_s: IMU samples are averaged over this step (s) before
-            preintegration (tractor dynamics are slow; 0: every sample).
+            preintegration (tractor dynamics are slow; 0: every sample). 0.1: the same
+            relative CEP95 as 0.04 on the five drives x three seeds, 5 % less online time.
         imu_max_gap_s: an IMU silence longer than this (s) switches the interval to the
             constant-velocity motion model.
         attitude_sigma_rad: roll/pitch from the front end as an attitude factor, rad.
@@ -141,7 +142,7 @@ class FgConfig:
     init_accel_bias_sigma_mps2: float = 0.2
     init_gyro_bias_sigma_radps: float = 0.02
     imu_max_gap_s: float = 0.25
-    imu_integration_step_s: float = 0.04
+    imu_integration_step_s: float = 0.1
     attitude_sigma_rad: float = 0.02
 
     colored_noise: bool = True
@@ -171,8 +172,8 @@ class FgConfig:
     nhc_vertical_sigma_mps: float = 0.1
     mag_sigma_rad: float = math.radians(7.0)
     delay_refit: bool = True
-    delay_window_s: float = 120.0
-    delay_refit_period_s: float = 1.0
+    delay_window_s: float = 60.0
+    delay_refit_period_s: float = 2.0
     delay_search_s: float = 1.0
     delay_min_turn_rad: float = 0.3
     delay_min_delta_chi2: float = 4.0

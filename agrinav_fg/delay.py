@@ -78,10 +78,12 @@ def fit_course_delay(t_report_s: np.ndarray, course_rad: np.ndarray, speed_mps: 
     pred = psi_at + np.arctan2(rate_at * antenna_x_m, spd)
     res = (np.asarray(course_rad, dtype=float)[use, None] - pred + np.pi) % (2 * np.pi) - np.pi
     # a constant heading offset is no evidence of a delay (and at a constant turn rate a
-    # delay is one): remove each candidate's median residual
-    res = (res - np.median(res, axis=0) + np.pi) % (2 * np.pi) - np.pi
+    # delay is one): remove each candidate's mean residual (of the clipped residuals, so
+    # that a few wild courses of a slow receiver do not move it)
+    lim = np.deg2rad(10.0)
+    res = res - np.clip(res, -lim, lim).mean(axis=0)
     # a robust mean square: course outliers (slow receivers) must not choose the delay
-    ss = np.sum(np.minimum(res ** 2, np.deg2rad(10.0) ** 2), axis=0)
+    ss = np.sum(np.minimum(res * res, lim * lim), axis=0)
     ms = ss / res.shape[0]
     k = int(np.argmin(ms))
     turn = float(np.ptp(psi[(th >= t_desc.min()) & (th <= t_desc.max())])) \

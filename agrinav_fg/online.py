@@ -459,9 +459,14 @@ class FgStreaming:
             self._courses.append((m.t_s, m.course_rad, m.speed_mps))
         while self._courses and self._courses[0][0] < m.t_s - cfg.delay_window_s:
             self._courses.popleft()
-        if m.t_s < self._delay_next_fit_t or len(self._courses) < 10 or len(self._headings) < 3:
+        hs = self._headings
+        if m.t_s < self._delay_next_fit_t or len(self._courses) < 10 or len(hs) < 12:
             return
         self._delay_next_fit_t = m.t_s + cfg.delay_refit_period_s
+        # only a turn can move the fit: skip it (the costliest part of a GPS velocity
+        # record) while the heading has held within 0.1 rad over the last ten keyframes
+        if abs(float(wrap_angle(hs[-1][1] - hs[-11][1]))) < 0.1:
+            return
         c = np.asarray(self._courses)
         h = np.asarray(self._headings)
         cand = m.delay_s + np.arange(-cfg.delay_search_s, cfg.delay_search_s + 1e-9, 0.05)
