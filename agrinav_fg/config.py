@@ -61,9 +61,11 @@ class FgConfig:
             were marginalized (every lag + step); same accuracy on the five drives.
 
     Velocity and heading:
-        gps_vel_sigma_mps: GPS East/North velocity sigma, m/s (0.1: the receiver's 0.08 m/s
-            speed sigma, rounded up; 0.3 left the radar scale and wheel slip states
-            loosely tied and the field drives up to 0.7 m worse in relative CEP95).
+        gps_vel_sigma_mps: GPS velocity sigma along the course, m/s (0.1: the receiver's
+            0.08 m/s speed sigma, rounded up; 0.3 left the radar scale and wheel slip states
+            loosely tied and the field drives up to 0.7 m worse in relative CEP95). Across
+            the course the speed times the receiver's course sigma is added (2 deg: 0.34
+            m/s at road speed; an isotropic 0.1 there drifted the road track 5 m sideways).
         course_sigma_rad: GPS course heading sigma, rad (None: the receiver's).
         course_min_speed_mps: course is used above this GPS speed, m/s.
         course_delay_sigma_s: uncertainty of the stream's GPS velocity delay, s; the course
@@ -88,6 +90,9 @@ class FgConfig:
             no lateral speed, yet 0.1 cost 0.2-0.6 m of relative CEP95 on every drive
             (0.3: half of that); a tight constraint at the newest keyframe, whose GPS
             velocity arrives a delay later, turns heading error into cross-track drift.
+            Re-measured after the GPS velocity got its along/across noise and the lever-arm
+            rates lost the gyro bias: 0.1 and 0.3 are still worse on the road (+0.6 and
+            +0.4 m at seed 3) and no better on the field drives.
         mag_sigma_rad: calibrated magnetometer heading sigma, rad.
         delay_refit: re-fit the GPS course delay from the smoother's heading track
             (agrinav_fg.delay); the stream's delay is used until a turn pins the fit.

@@ -15,9 +15,16 @@ factor), a roll/pitch attitude factor, one body-velocity factor per keyframe hol
 non-holonomic constraint and the wheel and radar speeds (each a line fitted to the samples
 since the last keyframe, read at the keyframe, times its scale factor in ``s_k``; the factors
 are a random walk between keyframes), GPS position with the antenna lever arm, GPS velocity
-and course at ``t - delay`` (interpolated between the bracketing keyframes; sigma grows with
-the turn rate times the delay's uncertainty), and the magnetometer heading. Robust (Huber)
-noise on GPS position, velocity and course, speeds and magnetometer.
+and course at ``t - delay`` (interpolated between the bracketing keyframes; the velocity's
+noise is the speed sigma along the course and speed times the course sigma across it; both
+grow with the turn rate times the delay's uncertainty), and the magnetometer heading. Robust
+(Huber) noise on GPS position, velocity and course, speeds and magnetometer. The lever-arm
+terms (omega x r) use the gyro minus the keyframe's bias estimate.
+
+The delay is the stream's until the smoother's own heading track pins a better one through
+a turn (``agrinav_fg.delay``, re-fitted every few seconds over the last minute): a front
+end's fit on a short drive can be off by a third of a second, which puts ``2 v`` times that
+into the track at every U-turn.
 
 The smoother is GTSAM's ``IncrementalFixedLagSmoother``: every new key is given its
 keyframe's timestamp, so keys leave the window together with the factors that hold them.
