@@ -17,7 +17,8 @@ from agrinav_fg.online import FgStreaming, KeyframeState
 
 @dataclass(frozen=True)
 class FgRunReport:
-    """What a run did: keyframes, solver resets, skipped/flagged counts, batch iterations."""
+    """What a run did: keyframes, solver resets, skipped/flagged counts, batch iterations,
+    and the GPS course delay the smoother re-fitted (s; None: the stream's was kept)."""
 
     keyframes: int
     resets: int
@@ -25,9 +26,13 @@ class FgRunReport:
     batch_iterations: int = 0
     batch_error_before: float = float("nan")
     batch_error_after: float = float("nan")
+    course_delay_s: float | None = None
 
     def lines(self) -> list[str]:
         out = [f"keyframes: {self.keyframes}", f"smoother resets: {self.resets}"]
+        if self.course_delay_s is not None:
+            out.append(f"GPS course delay re-fitted from the heading track: "
+                       f"{self.course_delay_s:.2f} s")
         if self.batch_iterations:
             out.append(f"batch: {self.batch_iterations} iterations, error "
                        f"{self.batch_error_before:.4g} -> {self.batch_error_after:.4g}")
@@ -105,7 +110,8 @@ class FgBackend:
                 f"{self.config.course_min_speed_mps:g} m/s or "
                 f"{self.config.init_min_displacement_m:g} m of GPS displacement)")
         if not self.batch:
-            self.report = FgRunReport(len(eng.estimates), eng.resets, dict(eng.counts))
+            self.report = FgRunReport(len(eng.estimates), eng.resets, dict(eng.counts),
+                                      course_delay_s=_delay_of(eng))
             return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, eng.estimates)
         counts = dict(eng.counts)
         try:
@@ -113,12 +119,18 @@ class FgBackend:
                                                     self.config.batch_max_iterations)
         except RuntimeError:
             counts["batch smoothing failed: fixed-lag estimates returned"] = 1
-            self.report = FgRunReport(len(eng.estimates), eng.resets, counts)
+            self.report = FgRunReport(len(eng.estimates), eng.resets, counts,
+                                      course_delay_s=_delay_of(eng))
             return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, eng.estimates)
         ests = [_smoothed_estimate(eng, kf, vals, at) for kf, at in
                 zip(eng.keyframes_all, eng.estimates, strict=True)]
-        self.report = FgRunReport(len(ests), eng.resets, counts, iters, e0, e1)
+        self.report = FgRunReport(len(ests), eng.resets, counts, iters, e0, e1,
+                                  _delay_of(eng))
         return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, ests)
+
+
+def _delay_of(eng: FgStreaming) -> float | None:
+    return eng.delay_fit.delay_s if eng.delay_fit is not None else None
 
 
 def _smoothed_estimate(eng: FgStreaming, kf: KeyframeState, vals: gtsam.Values,

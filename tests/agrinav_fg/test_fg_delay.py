@@ -86,3 +86,10 @@ def test_online_smoother_refits_the_front_ends_delay_on_a_simulated_drive():
     for rec in stream.records():
         off.push(rec)
     assert off.delay_fit is None
+    # the run report names the re-fitted delay
+    from agrinav_fg import FgBackend
+
+    be = FgBackend()
+    be.run(stream)
+    assert be.report.course_delay_s == pytest.approx(eng.delay_fit.delay_s)
+    assert any("re-fitted" in line for line in be.report.lines())
