@@ -12,27 +12,29 @@ from agrinav.config import VehicleConfig
 from agrinav.frames import wrap_angle
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.model import (
+    NAV,
     PSI,
+    SPEED_COLS,
     SegmentModel,
     StateLayout,
-    h_course_from_velocity,
-    h_forward_speed,
+    course_rows,
+    forward_speed_rows,
+    gps_velocity_rows,
     h_gps_position,
-    h_gps_velocity,
-    h_heading,
     process_noise,
 )
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    innovation,
     inv3,
-    joseph_known_gain,
-    joseph_update,
+    joseph_gain_block,
+    joseph_update_block,
     nis3,
 )
 
-_SPEED_Z = np.zeros(3)
+_C0 = SPEED_COLS.start
+# d psi / d (v_E, v_N, v_U, psi): the heading rows of GPS course and magnetometer (eq. 15)
+_HEADING_ROW = [0.0, 0.0, 0.0, 1.0]
 
 
 @dataclass
@@ -185,6 +187,12 @@ class Startup:
         return InitialState(t_s, x, p, source)
 
 
+def _plus_diag(m: list[list[float]], var: float) -> list[list[float]]:
+    """The 3x3 ``m`` (lists) plus ``var I``."""
+    return [[m[0][0] + var, m[0][1], m[0][2]], [m[1][0], m[1][1] + var, m[1][2]],
+            [m[2][0], m[2][1], m[2][2] + var]]
+
+
 class EkfCore:
     """The filter's state and its steps. ``x`` (n,), ``p`` (n, n); ``t_s`` the time of the
     state, s since t0. Each update method counts what it used or gated out."""
@@ -208,8 +216,6 @@ class EkfCore:
                                      config.colored_exact_phi)
         c = config
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
-        self.r_wheel = np.eye(3) * c.r_wheel_mps**2
-        self.r_radar = np.eye(3) * c.r_radar_mps**2
         self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
         # wheel slip: running radar/wheel ratio (None until a pair has been seen)
         self.wheel_scale: float | None = None
@@ -228,13 +234,16 @@ class EkfCore:
                 ) -> None:
         """Propagate over a segment of ``t_s`` seconds with the given input increments
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
-        x, f, q0 = self.segments.step(self.x, t_s, dpsi_rad, dv_mps, dp_m)
-        x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        t_s = float(t_s)  # Python floats: numpy scalars make the scalar math below slower
+        x, f, q0 = self.segments.step(self.x, t_s, float(dpsi_rad), dv_mps, dp_m)
+        x[PSI] = (x.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
         self.x = x
         p = self.p
         p[PSI, PSI] += 0.5 * self.q_psi * t_s  # the start half of the heading noise
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
-        self.p = f @ p @ f.T + q0
+        p = f.dot(p).dot(f.T)  # ndarray.dot: cheaper than np.dot's dispatch at this size
+        p += q0
+        self.p = p
         self.t_s += t_s
 
     def segment_model(self, x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray
@@ -246,17 +255,16 @@ class EkfCore:
                                 self.layout)
 
     # ---------------------------------------------------------------- updates
-    def _apply(self, kind: str | None, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
-               gate: float, pht: np.ndarray | None = None, s: np.ndarray | None = None
-               ) -> bool:
-        res = joseph_update(self.x, self.p, resid, h, r, gate, pht, s)
+    def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
+               gate: float, c0: int = 0) -> bool:
+        """Gate and update (:func:`joseph_update_block`); ``h`` (m, w) holds the Jacobian's
+        columns ``c0 : c0 + w`` (zero elsewhere), ``r`` (m, m) the noise."""
+        res = joseph_update_block(self.x, self.p, resid, h, c0, r, gate)
         if not res.accepted:
-            if kind is not None:
-                self.counts.bump("rejected", kind)
+            self.counts.bump("rejected", kind)
             return False
         self.x, self.p = res.x, res.p
-        if kind is not None:
-            self.counts.bump("accepted", kind)
+        self.counts.bump("accepted", kind)
         self._after_update()
         return True
 
@@ -293,36 +301,39 @@ class EkfCore:
         ``delay_dv_mps`` (2,) and ``delay_dpsi_rad``: the IMU's velocity change (current
         heading frame) and yaw over the delay."""
         cfg = self.cfg
+        ddx, ddy = float(delay_dv_mps[0]), float(delay_dv_mps[1])
         if cfg.use_gps_velocity:
-            z_pred, h = h_gps_velocity(self.x, delay_dv_mps, self.layout)
-            self._learn_speed_scale(speed_mps, math.hypot(z_pred[0], z_pred[1]))
-            self._apply("gps_velocity", vel_en_mps - z_pred, h, self.r_vel, self.gate_vel)
+            _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
+            zp, rows = gps_velocity_rows(v0, v1, psi, ddx, ddy)
+            self._learn_speed_scale(speed_mps, math.hypot(zp[0], zp[1]))
+            ve, vn = float(vel_en_mps[0]), float(vel_en_mps[1])
+            self._apply("gps_velocity", np.array([ve - zp[0], vn - zp[1]]), np.array(rows),
+                        self.r_vel, self.gate_vel, _C0)
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
             return
-        x = self.x
+        _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
         sig = math.radians(cfg.r_gps_course_deg)
         var = sig * sig + (cfg.course_speed_sigma_mps / speed_mps) ** 2
-        fwd = math.cos(x[PSI]) * x[3] + math.sin(x[PSI]) * x[4]
+        fwd = math.cos(psi) * v0 + math.sin(psi) * v1
         offset = -delay_dpsi_rad + (math.pi if fwd < 0 else 0.0)
-        z1, h1 = h_heading(x, offset, self.layout)
-        zs, hs, vs = [z1], [h1], [var]
-        if cfg.course_velocity_rows and math.hypot(x[3], x[4]) >= cfg.min_course_speed_mps:
-            z2, h2 = h_course_from_velocity(x, delay_dv_mps, self.layout)
+        zs, rows = [psi + offset], [_HEADING_ROW]
+        if cfg.course_velocity_rows and math.hypot(v0, v1) >= cfg.min_course_speed_mps:
+            z2, row2 = course_rows(v0, v1, psi, ddx, ddy)
             zs.append(z2)
-            hs.append(h2)
-            vs.append(var)
-        self._heading_update("gps_course", course_rad, zs, hs, vs)
+            rows.append(row2)
+        self._heading_update("gps_course", course_rad, zs, rows, var)
 
-    def _heading_update(self, kind: str, z: float, zs: list[np.ndarray],
-                        hs: list[np.ndarray], vs: list[float]) -> None:
-        z_pred = np.concatenate(zs)
-        rows = tuple(range(z_pred.shape[0]))
-        resid = innovation(np.full(z_pred.shape[0], z), z_pred, rows)
-        gate = chi2_gate(self.cfg.gate_heading, len(rows))
+    def _heading_update(self, kind: str, z: float, zs: list[float], rows: list[list[float]],
+                        var: float) -> None:
+        """Heading ``z`` (rad) against the predictions ``zs`` (rad) with Jacobian rows over
+        :data:`SPEED_COLS` and noise ``var`` (rad^2) each; residuals wrapped."""
+        m = len(zs)
+        resid = np.array([(z - zp + math.pi) % (2.0 * math.pi) - math.pi for zp in zs])
+        gate = chi2_gate(self.cfg.gate_heading, m)
         n_rej = self.heading_rejects.get(kind, 0)
         if n_rej >= self.cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # a run of rejections: the filter's heading is what is off
-        ok = self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
+        ok = self._apply(kind, resid, np.array(rows), np.diag([var] * m), gate, _C0)
         self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
     def _learn_speed_scale(self, gps_speed_mps: float, predicted_speed_mps: float) -> None:
@@ -367,19 +378,43 @@ class EkfCore:
         slip = self.cfg.wheel_slip_sigma * wheel_mps
         return wheel_mps * k, self.var_wheel + slip * slip
 
+    def _speed_model(self, roll_rad: float, pitch_rad: float
+                     ) -> tuple[list[float], np.ndarray, np.ndarray, list[list[float]]]:
+        """Predicted tractor-axes velocity (3 floats), the Jacobian's v/psi columns (3, 4),
+        ``H P`` (3, n) and ``H P H^T`` (3x3 lists) at the current state."""
+        _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()
+        zp, rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
+        hb = np.array(rows)
+        hp = hb.dot(self.p[SPEED_COLS])  # H is zero outside the v and psi columns
+        return zp, hb, hp, hp[:, SPEED_COLS].dot(hb.T).tolist()
+
+    def _speed_gain(self, resid: list[float], hb: np.ndarray, hp: np.ndarray,
+                    s: list[list[float]], var: float) -> None:
+        """Apply a gated-in 3-row speed update with residual ``resid`` (m/s), innovation
+        covariance ``s`` and noise ``R = var I`` (m^2/s^2)."""
+        self.x, self.p = joseph_gain_block(self.x, self.p, np.array(resid), hb, _C0, hp,
+                                           np.array(inv3(s)), var)
+        self._after_update()
+
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
         """Wheel or radar forward speed, m/s (signed); a wheel reading is slip-corrected
         (:meth:`_wheel_corrected`), a radar reading that passes the gate updates the slip
         ratio after its use."""
-        z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
-        z = _SPEED_Z.copy()
         if radar:
-            z[0] = speed_mps * self.speed_scale
-            if self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed):
-                self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
+            z0, var = speed_mps * self.speed_scale, self.var_radar
         else:
-            z[0], var = self._wheel_corrected(speed_mps)
-            self._apply("wheel", z - z_pred, h, np.eye(3) * var, self.gate_speed)
+            z0, var = self._wheel_corrected(speed_mps)
+        zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
+        resid = [z0 - zp[0], -zp[1], -zp[2]]
+        sv = _plus_diag(m, var)
+        kind = "radar" if radar else "wheel"
+        if not nis3(sv, resid) <= self.gate_speed:  # also catches NaN
+            self.counts.bump("rejected", kind)
+            return
+        self._speed_gain(resid, hb, hp, sv, var)
+        self.counts.bump("accepted", kind)
+        if radar:
+            self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
 
     def speeds(self, wheel_mps: float, radar_mps: float, roll_rad: float, pitch_rad: float
                ) -> None:
@@ -390,18 +425,12 @@ class EkfCore:
         sees the wheel first); the pair then updates the ratio."""
         raw_wheel = wheel_mps
         wheel_mps, vw = self._wheel_corrected(wheel_mps)
-        z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
-        pht = self.p @ h.T
-        hph = h @ pht
-        zp = z_pred.tolist()
+        zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
         rw = [wheel_mps - zp[0], -zp[1], -zp[2]]
         rr = [radar_mps * self.speed_scale - zp[0], -zp[1], -zp[2]]
-        m = hph.tolist()
         vr = self.var_radar
-        sw = [[m[0][0] + vw, m[0][1], m[0][2]], [m[1][0], m[1][1] + vw, m[1][2]],
-              [m[2][0], m[2][1], m[2][2] + vw]]
-        sr = [[m[0][0] + vr, m[0][1], m[0][2]], [m[1][0], m[1][1] + vr, m[1][2]],
-              [m[2][0], m[2][1], m[2][2] + vr]]
+        sw = _plus_diag(m, vw)
+        sr = _plus_diag(m, vr)
         ok_w = nis3(sw, rw) <= self.gate_speed
         ok_r = nis3(sr, rr) <= self.gate_speed
         if ok_w or ok_r:
@@ -410,15 +439,12 @@ class EkfCore:
                 fw, fr = iw / (iw + ir), ir / (iw + ir)
                 resid = [fw * rw[i] + fr * rr[i] for i in range(3)]
                 var = 1.0 / (iw + ir)
-                sv = [[m[0][0] + var, m[0][1], m[0][2]], [m[1][0], m[1][1] + var, m[1][2]],
-                      [m[2][0], m[2][1], m[2][2] + var]]
+                sv = _plus_diag(m, var)
             elif ok_w:
                 resid, var, sv = rw, vw, sw
             else:
                 resid, var, sv = rr, vr, sr
-            self.x, self.p = joseph_known_gain(self.x, self.p, np.array(resid), h, pht,
-                                               np.array(inv3(sv)), var)
-            self._after_update()
+            self._speed_gain(resid, hb, hp, sv, var)
         if ok_r:
             self._observe_slip(raw_wheel, radar_mps)
         acc, rej = self.counts.accepted, self.counts.rejected
@@ -430,19 +456,17 @@ class EkfCore:
     def magnetometer(self, heading_rad: float) -> None:
         """Calibrated magnetometer heading, rad (ENU)."""
         cfg = self.cfg
-        x = self.x
+        _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
         var = math.radians(cfg.r_mag_deg) ** 2
-        z1, h1 = h_heading(x, 0.0, self.layout)
-        zs, hs, vs = [z1], [h1], [var]
-        if cfg.course_velocity_rows and math.hypot(x[3], x[4]) >= cfg.min_course_speed_mps:
-            fwd = math.cos(x[PSI]) * x[3] + math.sin(x[PSI]) * x[4]
-            z2, h2 = h_course_from_velocity(x, np.zeros(2), self.layout)
+        zs, rows = [psi], [_HEADING_ROW]
+        if cfg.course_velocity_rows and math.hypot(v0, v1) >= cfg.min_course_speed_mps:
+            fwd = math.cos(psi) * v0 + math.sin(psi) * v1
+            z2, row2 = course_rows(v0, v1, psi, 0.0, 0.0)
             if fwd < 0:
                 z2 = z2 - math.pi  # reversing: the velocity points behind the heading
             zs.append(z2)
-            hs.append(h2)
-            vs.append(var)
-        self._heading_update("magnetometer", heading_rad, zs, hs, vs)
+            rows.append(row2)
+        self._heading_update("magnetometer", heading_rad, zs, rows, var)
 
     # ---------------------------------------------------------------- output
     def sigma_en_m(self) -> np.ndarray:

@@ -33,6 +33,9 @@ P_SL = slice(0, 3)
 V_SL = slice(3, 6)
 PSI = 6
 NAV = 7
+# the columns (v_E, v_N, v_U, psi) outside which the speed, GPS velocity and heading
+# Jacobians are zero
+SPEED_COLS = slice(3, 7)
 
 # d Rz(psi) / d psi = Rz(psi) @ _GEN (3x3 generator of rotations about z)
 _GEN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -272,6 +275,18 @@ class ColoredDiscretizer:
 
 
 
+def _blocks3(phi_d: np.ndarray | None, layout: StateLayout
+             ) -> tuple[tuple[float, ...], ...] | None:
+    """The rows of a colored transition made of two 3x3 blocks (East, North; nothing
+    across them) as Python floats, each row the 3 entries within its block; None for any
+    other layout."""
+    if phi_d is None or layout.n_dx != 3 or layout.n_dy != 3:
+        return None
+    if np.any(phi_d[:3, 3:]) or np.any(phi_d[3:, :3]):
+        return None
+    return tuple(tuple(r) for r in np.vstack([phi_d[:3, :3], phi_d[3:, 3:]]).tolist())
+
+
 class SegmentModel:
     """:func:`transition` and :func:`process_noise` for the filter's hot loop: everything
     that depends only on the segment length is built once per length and cached; per call
@@ -283,11 +298,16 @@ class SegmentModel:
         self.layout = layout
         self.q_pos, self.q_vel, self.q_psi = q_pos, q_vel, q_psi
         self.disc = ColoredDiscretizer(layout.colored, exact_colored)
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        self._cache: dict[int, tuple] = {}
 
     def templates(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(F with zero heading column, Q without the heading terms, the colored block's
         joint transition or None) for a segment of ``t_s`` s."""
+        return self._templates(t_s)[:3]
+
+    def _templates(self, t_s: float) -> tuple:
+        """:meth:`templates` and the colored transition's rows as Python floats
+        (:func:`_blocks3`, or None)."""
         key = int(t_s * 1e7 + 0.5)
         hit = self._cache.get(key)
         if hit is not None:
@@ -301,7 +321,7 @@ class SegmentModel:
         q0[PSI, PSI] += 0.5 * self.q_psi * t_s
         q0.flags.writeable = False
         phi_d = f0[NAV:, NAV:].copy() if lay.colored is not None else None
-        hit = (f0, q0, phi_d)
+        hit = (f0, q0, phi_d, _blocks3(phi_d, lay))
         if len(self._cache) < 4096:
             self._cache[key] = hit
         return hit
@@ -313,21 +333,32 @@ class SegmentModel:
         caller adds ``q_psi T / 2`` to ``P[psi, psi]`` before ``F P F^T + Q0``.
         ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest). The returned F is a cached
         array that the next call for the same segment length overwrites: use it at once."""
-        f0, q0, phi_d = self.templates(t_s)
-        xl = x[:NAV].tolist()  # scalar math on Python floats: cheaper than numpy at 7 values
+        f0, q0, phi_d, rows = self._templates(t_s)
+        xl = x.tolist()  # scalar math on Python floats: cheaper than numpy at 13 values
         c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
         dp0, dp1, dp2 = dp_m
         dv0, dv1, dv2 = dv_mps
-        out = np.empty_like(x)
-        out[:NAV] = (xl[0] + xl[3] * t_s + c * dp0 - s * dp1,
-                     xl[1] + xl[4] * t_s + s * dp0 + c * dp1,
-                     xl[2] + xl[5] * t_s + dp2,
-                     xl[3] + c * dv0 - s * dv1,
-                     xl[4] + s * dv0 + c * dv1,
-                     xl[5] + dv2,
-                     xl[PSI] + dpsi_rad)
-        if phi_d is not None:
-            out[NAV:] = phi_d @ x[NAV:]
+        nav = [xl[0] + xl[3] * t_s + c * dp0 - s * dp1,
+               xl[1] + xl[4] * t_s + s * dp0 + c * dp1,
+               xl[2] + xl[5] * t_s + dp2,
+               xl[3] + c * dv0 - s * dv1,
+               xl[4] + s * dv0 + c * dv1,
+               xl[5] + dv2,
+               xl[PSI] + dpsi_rad]
+        if rows is not None:  # the paper's third-order axes, unrolled
+            d0, d1, d2, e0, e1, e2 = xl[NAV:]
+            r0, r1, r2, r3, r4, r5 = rows
+            out = np.array(nav + [r0[0] * d0 + r0[1] * d1 + r0[2] * d2,
+                                  r1[0] * d0 + r1[1] * d1 + r1[2] * d2,
+                                  r2[0] * d0 + r2[1] * d1 + r2[2] * d2,
+                                  r3[0] * e0 + r3[1] * e1 + r3[2] * e2,
+                                  r4[0] * e0 + r4[1] * e1 + r4[2] * e2,
+                                  r5[0] * e0 + r5[1] * e1 + r5[2] * e2])
+        else:
+            out = np.empty_like(x)
+            out[:NAV] = nav
+            if phi_d is not None:
+                out[NAV:] = phi_d @ x[NAV:]
         f = f0  # cached: only its heading column varies, and it is rewritten on every call
         f[0, PSI], f[1, PSI] = -s * dp0 - c * dp1, c * dp0 - s * dp1
         f[3, PSI], f[4, PSI] = -s * dv0 - c * dv1, c * dv0 - s * dv1
@@ -355,57 +386,103 @@ def h_gps_position(x: np.ndarray, lever_arm_m: np.ndarray, roll_rad: float, pitc
 
     Eq. (3) inverted (``p + R r_GPS``) plus the colored error ``C delta`` (eq. 2, 15).
     """
-    r_level = _rp(roll_rad, pitch_rad) @ lever_arm_m
-    rz = _rz(x[PSI])
-    z = x[P_SL] + rz @ r_level
+    # scalar math: rotating one 3-vector costs less than building the matrices
+    l0, l1, l2 = lever_arm_m.tolist()
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    r0 = cp * l0 + sp * sr * l1 + sp * cr * l2  # r_level = Ry(pitch) Rx(roll) r_GPS
+    r1 = cr * l1 - sr * l2
+    r2 = -sp * l0 + cp * sr * l1 + cp * cr * l2
+    xl = x.tolist()
+    c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
+    z = [xl[0] + (c * r0 - s * r1), xl[1] + (s * r0 + c * r1), xl[2] + r2]
     h = np.zeros((3, layout.n))
     h[0, 0] = h[1, 1] = h[2, 2] = 1.0
-    h[:, PSI] = rz @ (_GEN @ r_level)
+    h[0, PSI] = -s * r0 - c * r1  # d/dpsi Rz r_level = Rz GEN r_level
+    h[1, PSI] = c * r0 - s * r1
     if layout.colored is not None:
         m = layout.colored
-        z[0] += m.c_x @ x[layout.dx]
-        z[1] += m.c_y @ x[layout.dy]
+        z[0] += float(np.dot(m.c_x, x[layout.dx]))
+        z[1] += float(np.dot(m.c_y, x[layout.dy]))
         h[0, layout.dx] = m.c_x
         h[1, layout.dy] = m.c_y
-    return z, h
+    return np.array(z), h
+
+
+def gps_velocity_rows(v_e_mps: float, v_n_mps: float, psi_rad: float, ddv_x_mps: float,
+                      ddv_y_mps: float) -> tuple[list[float], list[list[float]]]:
+    """GPS horizontal velocity ``v_h - Rz(psi) D`` (2 floats, m/s) and its derivative with
+    respect to ``(v_E, v_N, v_U, psi)`` (2 rows of 4), from Python floats: velocity (m/s),
+    heading (rad) and the velocity change over the delay ``D`` in the current heading
+    frame (m/s), eq. (4)-(5)."""
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    rx, ry = c * ddv_x_mps - s * ddv_y_mps, s * ddv_x_mps + c * ddv_y_mps
+    return [v_e_mps - rx, v_n_mps - ry], [[1.0, 0.0, 0.0, ry], [0.0, 1.0, 0.0, -rx]]
+
+
+def course_rows(v_e_mps: float, v_n_mps: float, psi_rad: float, ddv_x_mps: float,
+                ddv_y_mps: float) -> tuple[float, list[float]]:
+    """Eq. (15)'s ``atan2(v_y, v_x)`` of the velocity ``delay`` ago (rad) and its derivative
+    with respect to ``(v_E, v_N, v_U, psi)`` (4 floats); arguments as
+    :func:`gps_velocity_rows`. Only meaningful above a minimum speed."""
+    (vx, vy), ((a0, _, _, a3), (_, b1, _, b3)) = gps_velocity_rows(
+        v_e_mps, v_n_mps, psi_rad, ddv_x_mps, ddv_y_mps)
+    q = vx * vx + vy * vy
+    jx, jy = -vy / q, vx / q
+    return math.atan2(vy, vx), [jx * a0, jy * b1, 0.0, jx * a3 + jy * b3]
 
 
 def h_gps_velocity(x: np.ndarray, delay_dv_mps: np.ndarray, layout: StateLayout
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted GPS horizontal velocity (2,), m/s, and Jacobian (2, n), eq. (4)-(5).
+    """Predicted GPS horizontal velocity (2,), m/s, and Jacobian (2, n), eq. (4)-(5)
+    (:func:`gps_velocity_rows`).
 
     ``delay_dv_mps`` (2,): the velocity change over the receiver's delay in the current
     heading frame; the GPS reports ``v_h - Rz(psi) delay_dv``.
     """
-    c, s = np.cos(x[PSI]), np.sin(x[PSI])
-    dx, dy = delay_dv_mps[0], delay_dv_mps[1]
-    z = np.array([x[3] - (c * dx - s * dy), x[4] - (s * dx + c * dy)])
-    h = np.zeros((2, layout.n))
-    h[0, 3] = h[1, 4] = 1.0
-    h[0, PSI] = s * dx + c * dy
-    h[1, PSI] = -(c * dx - s * dy)
-    return z, h
+    _, _, _, v0, v1, _, psi = x[:NAV].tolist()
+    z, rows = gps_velocity_rows(v0, v1, psi, float(delay_dv_mps[0]), float(delay_dv_mps[1]))
+    return np.array(z), _dense(rows, layout)
+
+
+def _dense(rows: list[list[float]], layout: StateLayout) -> np.ndarray:
+    """A Jacobian (m, n) from its :data:`SPEED_COLS` columns (m rows of 4)."""
+    h = np.zeros((len(rows), layout.n))
+    h[:, SPEED_COLS] = rows
+    return h
+
+
+def forward_speed_rows(v_e_mps: float, v_n_mps: float, v_u_mps: float, psi_rad: float,
+                       roll_rad: float, pitch_rad: float
+                       ) -> tuple[list[float], list[list[float]]]:
+    """Velocity in tractor axes ``R^T v`` (3 floats, m/s) and its derivative with respect
+    to ``(v_E, v_N, v_U, psi)`` (3 rows of 4; the Jacobian's only non-zero columns), from
+    the velocity (m/s), heading, roll and pitch (rad) as Python floats (eq. 6-7)."""
+    # unrolled scalar math: this runs 20 times per simulated second, and numpy costs more
+    # than the arithmetic at this size
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    l0, l1 = c * v_e_mps + s * v_n_mps, -s * v_e_mps + c * v_n_mps  # Rz^T v
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    # rows 2 and 3 of Rp^T with Rp = Ry(pitch) Rx(roll); row 1 is (cp, 0, -sp)
+    a1, b1, d1 = sp * sr, cr, cp * sr
+    a2, b2, d2 = sp * cr, -sr, cp * cr
+    z = [cp * l0 - sp * v_u_mps, a1 * l0 + b1 * l1 + d1 * v_u_mps,
+         a2 * l0 + b2 * l1 + d2 * v_u_mps]
+    # d/dv: Rp^T Rz^T; d/dpsi: Rp^T GEN^T Rz^T v with GEN^T (l0, l1, l2) = (l1, -l0, 0)
+    rows = [[cp * c, cp * s, -sp, cp * l1],
+            [a1 * c - b1 * s, a1 * s + b1 * c, d1, a1 * l1 - b1 * l0],
+            [a2 * c - b2 * s, a2 * s + b2 * c, d2, a2 * l1 - b2 * l0]]
+    return z, rows
 
 
 def h_forward_speed(x: np.ndarray, roll_rad: float, pitch_rad: float, layout: StateLayout
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity in tractor axes ``R^T v`` (3,), m/s, and Jacobian (3, n): compared with a
     wheel or radar reading ``[v_s, 0, 0]`` (eq. 6-7, see the module note)."""
-    # scalar form: this runs 20 times per simulated second
     _, _, _, v0, v1, v2, psi = x[:NAV].tolist()
-    c, s = math.cos(psi), math.sin(psi)
-    l0, l1 = c * v0 + s * v1, -s * v0 + c * v1  # Rz^T v
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    # Rp^T with Rp = Ry(pitch) Rx(roll)
-    rt = ((cp, 0.0, -sp), (sp * sr, cr, cp * sr), (sp * cr, -sr, cp * cr))
-    z = np.array([rt[i][0] * l0 + rt[i][1] * l1 + rt[i][2] * v2 for i in range(3)])
-    rows = []
-    pad = [0.0] * (layout.n - NAV)
-    for a, b, d in rt:
-        # d/dv: Rp^T Rz^T; d/dpsi: Rp^T GEN^T Rz^T v with GEN^T (l0, l1, l2) = (l1, -l0, 0)
-        rows.append([0.0, 0.0, 0.0, a * c - b * s, a * s + b * c, d, a * l1 - b * l0, *pad])
-    return z, np.array(rows)
+    z, rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
+    return np.array(z), _dense(rows, layout)
 
 
 def h_heading(x: np.ndarray, offset_rad: float, layout: StateLayout
@@ -420,9 +497,7 @@ def h_heading(x: np.ndarray, offset_rad: float, layout: StateLayout
 def h_course_from_velocity(x: np.ndarray, delay_dv_mps: np.ndarray, layout: StateLayout
                            ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (15)'s ``atan2(v_y, v_x)`` (1,), rad, of the velocity ``delay`` ago, and its
-    Jacobian (1, n). Only meaningful above a minimum speed."""
-    vel, hv = h_gps_velocity(x, delay_dv_mps, layout)
-    vx, vy = vel
-    q = vx * vx + vy * vy
-    j = np.array([-vy / q, vx / q])
-    return np.array([np.arctan2(vy, vx)]), (j @ hv)[None, :]
+    Jacobian (1, n) (:func:`course_rows`). Only meaningful above a minimum speed."""
+    _, _, _, v0, v1, _, psi = x[:NAV].tolist()
+    z, row = course_rows(v0, v1, psi, float(delay_dv_mps[0]), float(delay_dv_mps[1]))
+    return np.array([z]), _dense([row], layout)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -94,16 +95,53 @@ def inv3(s: list[list[float]]) -> list[list[float]]:
             [cc / det, (b * g - a * h) / det, (a * e - b * d) / det]]
 
 
-def joseph_known_gain(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h: np.ndarray,
-                      pht: np.ndarray, s_inv: np.ndarray, var: float) -> tuple[np.ndarray,
-                                                                             np.ndarray]:
-    """:func:`joseph_update` for an isotropic ``R = var I`` with ``P H^T`` and ``S^-1``
-    already known (the speed updates' hot path); no gate."""
-    k = pht @ s_inv
-    x_new = x + k @ resid
-    x_new[PSI] = (x_new[PSI] + np.pi) % (2.0 * np.pi) - np.pi
-    a = _eye(x.shape[0]) - k @ h
-    return x_new, a @ p @ a.T + var * (k @ k.T)
+def joseph_gain_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: np.ndarray,
+                      c0: int, hp: np.ndarray, s_inv: np.ndarray, r: np.ndarray | float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The accepted update of :func:`joseph_update` for an ``H`` that is zero outside the
+    columns ``c0 : c0 + w``, with ``H P`` and ``S^-1`` already known (no gate).
+
+    Args:
+        x: (n,) state; p: (n, n) covariance (symmetric).
+        resid: (m,) residual, measurement units.
+        h_block: (m, w) the non-zero columns of H.
+        c0: index of the first of them.
+        hp: (m, n) ``H P`` (``= (P H^T)^T``).
+        s_inv: (m, m) inverse of ``S = H P H^T + R``.
+        r: (m, m) measurement noise R, or a float ``var`` for ``R = var I``.
+
+    The covariance is the Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` evaluated as
+    ``N - K (H N - R K^T)`` with ``N = P (I - K H)^T = P - (H P)^T K^T``: the same product,
+    with the zero columns of H left out (H N needs only the rows ``c0 : c0 + w`` of N) and
+    the common factor K taken out. Like the textbook product it holds for any gain (an
+    error in K enters P only to second order). A handful of numpy calls on (m, n) arrays
+    instead of the (n, n) products of I - K H: at n = 13 the call overhead is the cost.
+    """
+    # ndarray.dot: the method skips np.dot's dispatch, a good part of the cost at this size
+    kt = s_inv.dot(hp)  # K^T (m, n), as P is symmetric
+    x_new = x + resid.dot(kt)
+    x_new[PSI] = (x_new.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
+    n_ = p - hp.T.dot(kt)
+    hn = h_block.dot(n_[c0:c0 + h_block.shape[1]])
+    rkt = r * kt if isinstance(r, float) else r.dot(kt)
+    # symmetric up to rounding; EkfCore symmetrizes it periodically
+    return x_new, n_ - kt.T.dot(hn - rkt)
+
+
+def joseph_update_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: np.ndarray,
+                        c0: int, r: np.ndarray, gate: float) -> UpdateResult:
+    """:func:`joseph_update` (same gate, same Joseph covariance, heading wrapped) for an
+    ``H`` that is zero outside the columns ``c0 : c0 + w``; ``h_block`` (m, w) holds those
+    columns, ``r`` (m, m) the noise."""
+    w = h_block.shape[1]
+    hp = h_block.dot(p[c0:c0 + w])  # H P: only the rows of P under H's columns
+    s = hp[:, c0:c0 + w].dot(h_block.T) + r
+    s_inv = inverse_small(s)
+    nis = float(resid.dot(s_inv.dot(resid)))
+    if not nis <= gate:  # also catches NaN
+        return UpdateResult(x, p, nis, False)
+    x_new, p_new = joseph_gain_block(x, p, resid, h_block, c0, hp, s_inv, r)
+    return UpdateResult(x_new, p_new, nis, True)
 
 
 def nis3(s: list[list[float]], r: list[float]) -> float:
