@@ -1,0 +1,226 @@
+"""The EKF's optimized hot paths against a straightforward dense implementation of the same
+model: a reference core built from the pure model functions (``predict_mean``,
+``transition``, ``process_noise``) and the generic dense ``joseph_update`` must give the
+same states (positions within 1e-6 m) and covariances (within 1e-9 of the scale
+sqrt(P_ii P_jj)) at every node of a run, with the same gating decisions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import agrinav_ekf.filter as ekf_filter
+from agrinav.frames import rot_rpy
+from agrinav_ekf import EkfBackend, EkfConfig
+from agrinav_ekf.core import EkfCore
+from agrinav_ekf.model import (
+    NAV,
+    PSI,
+    SPEED_COLS,
+    h_forward_speed,
+    predict_mean,
+    process_noise,
+    transition,
+)
+from agrinav_ekf.update import (
+    joseph_gain_block,
+    joseph_update,
+    joseph_update_block,
+    nis_of,
+)
+
+pytest.importorskip("scipy")
+
+
+class ReferenceCore(EkfCore):
+    """:class:`EkfCore` with its hot paths written the plain way: dense 13x13 products and
+    the generic :func:`joseph_update`; everything else (start-up, gating thresholds, slip
+    and scale learning, counting) inherited."""
+
+    def predict(self, t_s, dpsi_rad, dv_mps, dp_m):
+        lay = self.layout
+        t_s = float(t_s)
+        dv, dp = np.asarray(dv_mps, dtype=float), np.asarray(dp_m, dtype=float)
+        phi_dx, phi_dy, qd_dx, qd_dy = self.segments.disc(t_s)
+        x = predict_mean(self.x, t_s, float(dpsi_rad), dv, dp, phi_dx, phi_dy, lay)
+        x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        f = transition(self.x, t_s, dv, dp, phi_dx, phi_dy, lay)
+        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy, lay)
+        self.x, self.p = x, f @ self.p @ f.T + q
+        self.t_s += t_s
+
+    def _apply(self, kind, resid, h, r, gate, c0=0):
+        dense = np.zeros((h.shape[0], self.layout.n))
+        dense[:, c0:c0 + h.shape[1]] = h
+        res = joseph_update(self.x, self.p, resid, dense, r, gate)
+        self.counts.bump("accepted" if res.accepted else "rejected", kind)
+        if res.accepted:
+            self.x, self.p = res.x, res.p
+            self._after_update()
+        return res.accepted
+
+    def _speed_h(self, roll_rad, pitch_rad):
+        # the prediction from the rotation matrix itself, eq. (6-7): R^T v
+        r = rot_rpy(roll_rad, pitch_rad, self.x[PSI])
+        _, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
+        return r.T @ self.x[3:6], h
+
+    def speed(self, speed_mps, radar, roll_rad, pitch_rad):
+        if radar:
+            z0, var = speed_mps * self.speed_scale, self.var_radar
+        else:
+            z0, var = self._wheel_corrected(speed_mps)
+        z_pred, h = self._speed_h(roll_rad, pitch_rad)
+        ok = self._apply_dense("radar" if radar else "wheel", np.array([z0, 0, 0]) - z_pred,
+                               h, var, self.gate_speed)
+        if ok and radar:
+            self._observe_slip(self._last_wheel_mps, speed_mps)
+
+    def _apply_dense(self, kind, resid, h, var, gate):
+        res = joseph_update(self.x, self.p, resid, h, var * np.eye(3), gate)
+        self.counts.bump("accepted" if res.accepted else "rejected", kind)
+        if res.accepted:
+            self.x, self.p = res.x, res.p
+            self._after_update()
+        return res.accepted
+
+    def speeds(self, wheel_mps, radar_mps, roll_rad, pitch_rad):
+        raw_wheel = wheel_mps
+        wheel_mps, vw = self._wheel_corrected(wheel_mps)
+        vr = self.var_radar
+        z_pred, h = self._speed_h(roll_rad, pitch_rad)
+        rw = np.array([wheel_mps, 0.0, 0.0]) - z_pred
+        rr = np.array([radar_mps * self.speed_scale, 0.0, 0.0]) - z_pred
+        ok_w = nis_of(self.p, rw, h, vw * np.eye(3)) <= self.gate_speed
+        ok_r = nis_of(self.p, rr, h, vr * np.eye(3)) <= self.gate_speed
+        # both: the joint 6-row update (two identical H blocks, diagonal R)
+        rows = [(rw, vw)] * ok_w + [(rr, vr)] * ok_r
+        if rows:
+            resid = np.concatenate([r for r, _ in rows])
+            r = np.diag(np.repeat([v for _, v in rows], 3))
+            res = joseph_update(self.x, self.p, resid, np.vstack([h] * len(rows)), r,
+                                math.inf)
+            self.x, self.p = res.x, res.p
+            self._after_update()
+        if ok_r:
+            self._observe_slip(raw_wheel, radar_mps)
+        self.counts.bump("accepted" if ok_w else "rejected", "wheel")
+        self.counts.bump("accepted" if ok_r else "rejected", "radar")
+
+
+def _both(stream, monkeypatch, config=None):
+    cfg = config or EkfConfig()
+    fast, _ = ekf_filter.forward_pass(stream, cfg, keep=True)
+    with monkeypatch.context() as m:
+        m.setattr(ekf_filter, "EkfCore", ReferenceCore)
+        ref, core = ekf_filter.forward_pass(stream, cfg, keep=True)
+    assert isinstance(core, ReferenceCore)
+    return fast, ref
+
+
+def _assert_same(fast, ref):
+    assert fast.counts.accepted == ref.counts.accepted
+    assert fast.counts.rejected == ref.counts.rejected
+    dpos = np.abs(fast.x_post[:, :3] - ref.x_post[:, :3]).max()
+    dpsi = np.abs((fast.x_post[:, PSI] - ref.x_post[:, PSI] + np.pi) % (2 * np.pi) - np.pi)
+    d = np.sqrt(np.einsum("kii->ki", ref.p_post))
+    rel = np.abs(fast.p_post - ref.p_post) / (d[:, :, None] * d[:, None, :])
+    print(f"fast vs reference over {len(fast.node_t_s)} nodes: position {dpos:.1e} m, "
+          f"heading {dpsi.max():.1e} rad, covariance {rel.max():.1e} of sqrt(Pii Pjj)")
+    assert dpos < 1e-6
+    assert dpsi.max() < 1e-9
+    assert np.abs(fast.x_post[:, 3:6] - ref.x_post[:, 3:6]).max() < 1e-9
+    assert rel.max() < 1e-9
+
+
+def test_fast_path_matches_dense_reference_on_a_simulated_run(sim, monkeypatch):
+    # front end, roll and pitch, a 60 s GPS outage
+    case = sim(duration_s=300.0, seed=3, outages=((150.0, 60.0),))
+    fast, ref = _both(case.stream, monkeypatch)
+    assert fast.counts.accepted["radar"] > 2000  # the fused wheel+radar path ran
+    _assert_same(fast, ref)
+
+
+def test_fast_path_matches_reference_with_gating_and_magnetometer(synth, monkeypatch):
+    # radar spikes and GPS jumps gated out, magnetometer headings, wheel-only epochs
+    stream, _ = synth(200.0, seed=4, radar_spikes=10, gps_jumps=4, mag=True)
+    fast, ref = _both(stream, monkeypatch)
+    assert fast.counts.rejected.get("radar", 0) >= 10
+    assert fast.counts.rejected.get("gps_position", 0) >= 4
+    assert fast.counts.accepted.get("magnetometer", 0) > 100
+    _assert_same(fast, ref)
+    # the kept covariances are symmetric positive definite at every node
+    p = fast.p_post
+    assert np.abs(p - p.transpose(0, 2, 1)).max() < 1e-12 * np.abs(p).max()
+    assert np.all(np.linalg.eigvalsh(0.5 * (p + p.transpose(0, 2, 1)))[:, 0] > 0)
+
+
+def test_fast_path_matches_reference_without_colored_states(synth, monkeypatch):
+    stream, _ = synth(120.0, seed=12)
+    fast, ref = _both(stream, monkeypatch, EkfConfig(colored_noise=False))
+    assert fast.x_post.shape[1] == NAV
+    _assert_same(fast, ref)
+
+
+def _random_case(rng, n=13, m=3):
+    a = rng.normal(size=(n, n))
+    p = a @ a.T + n * np.eye(n)
+    hb = rng.normal(size=(m, 4))
+    h = np.zeros((m, n))
+    h[:, SPEED_COLS] = hb
+    r = np.diag(rng.uniform(0.1, 1.0, m))
+    return rng.normal(size=n), p, hb, h, r
+
+
+def test_block_update_equals_dense_joseph_update():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x, p, hb, h, r = _random_case(rng)
+        resid = rng.normal(size=3)
+        dense = joseph_update(x, p, resid, h, r, math.inf)
+        block = joseph_update_block(x, p, resid, hb, SPEED_COLS.start, r, math.inf)
+        full = joseph_update_block(x, p, resid, h, 0, r, math.inf)  # H given whole
+        for res in (block, full):
+            np.testing.assert_allclose(res.x, dense.x, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(res.p, dense.p, rtol=0, atol=1e-11)
+            assert res.nis == pytest.approx(dense.nis, rel=1e-12)
+        # the gate decides the same way
+        gate = 0.5 * dense.nis
+        assert not joseph_update_block(x, p, resid, hb, 3, r, gate).accepted
+        assert not joseph_update(x, p, resid, h, r, gate).accepted
+
+
+def test_block_gain_is_the_joseph_form_for_any_gain():
+    # a deliberately wrong S^-1 gives a suboptimal K: the standard form P - K H P would then
+    # differ from the Joseph form; the block update must still equal the Joseph product
+    rng = np.random.default_rng(5)
+    n = 13
+    for var in (0.3, 2.0):
+        x, p, hb, h, _ = _random_case(rng)
+        r = var * np.eye(3)
+        hp = hb @ p[SPEED_COLS]
+        s = h @ p @ h.T + r
+        s_inv_wrong = np.linalg.inv(s) * 1.3 + 0.01
+        resid = rng.normal(size=3)
+        x1, p1 = joseph_gain_block(x, p, resid, hb, 3, hp, s_inv_wrong, var)
+        k = p @ h.T @ s_inv_wrong.T
+        a = np.eye(n) - k @ h
+        joseph = a @ p @ a.T + k @ r @ k.T
+        np.testing.assert_allclose(p1, joseph, rtol=0, atol=1e-10 * np.abs(joseph).max())
+        standard = (np.eye(n) - k @ h) @ p
+        assert np.abs(p1 - standard).max() > 1e-3 * np.abs(joseph).max()
+        x_ref = x + k @ resid
+        x_ref[PSI] = (x_ref[PSI] + np.pi) % (2 * np.pi) - np.pi
+        np.testing.assert_allclose(x1, x_ref, rtol=0, atol=1e-12)
+
+
+def test_rts_over_the_fast_forward_pass_only_shrinks_sigma(synth):
+    stream, _ = synth(120.0, seed=12)
+    batch = EkfBackend().run(stream)
+    smooth = EkfBackend(smooth=True).run(stream)
+    assert np.all(np.isfinite(smooth.pos_enu_m)) and len(smooth) == len(batch)
+    # RTS: no larger sigma than the filter anywhere, smaller on average
+    assert np.all(smooth.sigma_en_m <= batch.sigma_en_m * (1 + 1e-9))
+    assert smooth.sigma_en_m.mean() < 0.95 * batch.sigma_en_m.mean()
