@@ -21,15 +21,13 @@ from agrinav_ekf.model import (
     forward_speed_rows,
     gps_velocity_rows,
     h_gps_position,
-    process_noise,
 )
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    inv3,
     joseph_gain_block,
     joseph_update_block,
-    nis3,
+    nis3_plus,
 )
 
 _C0 = SPEED_COLS.start
@@ -187,12 +185,6 @@ class Startup:
         return InitialState(t_s, x, p, source)
 
 
-def _plus_diag(m: list[list[float]], var: float) -> list[list[float]]:
-    """The 3x3 ``m`` (lists) plus ``var I``."""
-    return [[m[0][0] + var, m[0][1], m[0][2]], [m[1][0], m[1][1] + var, m[1][2]],
-            [m[2][0], m[2][1], m[2][2] + var]]
-
-
 class EkfCore:
     """The filter's state and its steps. ``x`` (n,), ``p`` (n, n); ``t_s`` the time of the
     state, s since t0. Each update method counts what it used or gated out."""
@@ -248,11 +240,13 @@ class EkfCore:
 
     def segment_model(self, x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
-        """Transition and process noise of one segment linearized at ``x`` (for RTS)."""
-        _, f, _ = self.segments.step(x, t_s, 0.0, dv_mps, dp_m)
-        phi_dx, phi_dy, qd_dx, qd_dy = self.segments.disc(t_s)
-        return f, process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
-                                self.layout)
+        """Transition and process noise of one segment linearized at ``x`` (for RTS); F is
+        the segment model's cached array (:meth:`SegmentModel.step`): use it at once."""
+        t_s = float(t_s)
+        _, f, q0 = self.segments.step(x, t_s, 0.0, dv_mps, dp_m)
+        # process_noise(f, ...) is Q0 plus the start half of the heading noise carried by F
+        g = f[:, PSI]
+        return f, q0 + (0.5 * self.q_psi * t_s) * np.outer(g, g)
 
     # ---------------------------------------------------------------- updates
     def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
@@ -389,11 +383,11 @@ class EkfCore:
         return zp, hb, hp, hp[:, SPEED_COLS].dot(hb.T).tolist()
 
     def _speed_gain(self, resid: list[float], hb: np.ndarray, hp: np.ndarray,
-                    s: list[list[float]], var: float) -> None:
-        """Apply a gated-in 3-row speed update with residual ``resid`` (m/s), innovation
-        covariance ``s`` and noise ``R = var I`` (m^2/s^2)."""
+                    s_inv: list[list[float]], var: float) -> None:
+        """Apply a gated-in 3-row speed update with residual ``resid`` (m/s), inverse
+        innovation covariance ``s_inv`` and noise ``R = var I`` (m^2/s^2)."""
         self.x, self.p = joseph_gain_block(self.x, self.p, np.array(resid), hb, _C0, hp,
-                                           np.array(inv3(s)), var)
+                                           np.array(s_inv), var)
         self._after_update()
 
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
@@ -406,12 +400,12 @@ class EkfCore:
             z0, var = self._wheel_corrected(speed_mps)
         zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
         resid = [z0 - zp[0], -zp[1], -zp[2]]
-        sv = _plus_diag(m, var)
+        nis, s_inv = nis3_plus(m, var, resid)
         kind = "radar" if radar else "wheel"
-        if not nis3(sv, resid) <= self.gate_speed:  # also catches NaN
+        if not nis <= self.gate_speed:  # also catches NaN
             self.counts.bump("rejected", kind)
             return
-        self._speed_gain(resid, hb, hp, sv, var)
+        self._speed_gain(resid, hb, hp, s_inv, var)
         self.counts.bump("accepted", kind)
         if radar:
             self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
@@ -425,26 +419,25 @@ class EkfCore:
         sees the wheel first); the pair then updates the ratio."""
         raw_wheel = wheel_mps
         wheel_mps, vw = self._wheel_corrected(wheel_mps)
-        zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
-        rw = [wheel_mps - zp[0], -zp[1], -zp[2]]
-        rr = [radar_mps * self.speed_scale - zp[0], -zp[1], -zp[2]]
         vr = self.var_radar
-        sw = _plus_diag(m, vw)
-        sr = _plus_diag(m, vr)
-        ok_w = nis3(sw, rw) <= self.gate_speed
-        ok_r = nis3(sr, rr) <= self.gate_speed
-        if ok_w or ok_r:
-            if ok_w and ok_r:
-                iw, ir = 1.0 / vw, 1.0 / vr
-                fw, fr = iw / (iw + ir), ir / (iw + ir)
-                resid = [fw * rw[i] + fr * rr[i] for i in range(3)]
-                var = 1.0 / (iw + ir)
-                sv = _plus_diag(m, var)
-            elif ok_w:
-                resid, var, sv = rw, vw, sw
-            else:
-                resid, var, sv = rr, vr, sr
-            self._speed_gain(resid, hb, hp, sv, var)
+        zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
+        z0, r1, r2 = zp[0], -zp[1], -zp[2]
+        rw = [wheel_mps - z0, r1, r2]
+        rr = [radar_mps * self.speed_scale - z0, r1, r2]
+        nis_w, inv_w = nis3_plus(m, vw, rw)
+        nis_r, inv_r = nis3_plus(m, vr, rr)
+        ok_w = nis_w <= self.gate_speed
+        ok_r = nis_r <= self.gate_speed
+        if ok_w and ok_r:
+            iw, ir = 1.0 / vw, 1.0 / vr
+            fw, fr = iw / (iw + ir), ir / (iw + ir)
+            var = 1.0 / (iw + ir)
+            _, inv = nis3_plus(m, var, rw)
+            self._speed_gain([fw * rw[0] + fr * rr[0], r1, r2], hb, hp, inv, var)
+        elif ok_w:
+            self._speed_gain(rw, hb, hp, inv_w, vw)
+        elif ok_r:
+            self._speed_gain(rr, hb, hp, inv_r, vr)
         if ok_r:
             self._observe_slip(raw_wheel, radar_mps)
         acc, rej = self.counts.accepted, self.counts.rejected

@@ -37,9 +37,9 @@ def inverse_small(s: np.ndarray) -> np.ndarray:
     # 1- to 3-row innovations are the common case; numpy's inv costs more than the math
     n = s.shape[0]
     if n == 1:
-        return np.array([[1.0 / s[0, 0]]])
+        return np.array([[1.0 / s.item(0)]])
     if n == 2:
-        a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
+        (a, b), (c, d) = s.tolist()
         det = a * d - b * c
         return np.array([[d, -b], [-c, a]]) / det
     if n == 3:
@@ -83,16 +83,6 @@ def joseph_update(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h: np.ndarray
     a = _eye(x.shape[0]) - k @ h
     # symmetric by construction up to rounding; EkfCore symmetrizes it periodically
     return UpdateResult(x_new, a @ p @ a.T + k @ r @ k.T, nis, True)
-
-
-def inv3(s: list[list[float]]) -> list[list[float]]:
-    """Inverse of a 3x3 matrix given as nested Python lists (scalar math)."""
-    (a, b, c), (d, e, f), (g, h, i) = s
-    ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * ca + b * cb + c * cc
-    return [[ca / det, (c * h - b * i) / det, (b * f - c * e) / det],
-            [cb / det, (a * i - c * g) / det, (c * d - a * f) / det],
-            [cc / det, (b * g - a * h) / det, (a * e - b * d) / det]]
 
 
 def joseph_gain_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: np.ndarray,
@@ -144,18 +134,27 @@ def joseph_update_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block
     return UpdateResult(x_new, p_new, nis, True)
 
 
-def nis3(s: list[list[float]], r: list[float]) -> float:
-    """``r^T S^-1 r`` for a 3x3 ``s`` and 3-vector ``r`` given as Python lists (scalar math:
-    cheaper than any numpy call at this size)."""
-    (a, b, c), (d, e, f), (g, h, i) = s
+def nis3_plus(m: list[list[float]], var: float, r: list[float]
+              ) -> tuple[float, list[list[float]]]:
+    """``r^T S^-1 r`` and ``S^-1`` for ``S = m + var I``, with ``m`` 3x3 and ``r`` 3 given as
+    Python lists (scalar math: cheaper than any numpy call at this size); an infinite NIS
+    when S is not positive definite."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    a += var
+    e += var
+    i += var
     ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
     det = a * ca + b * cb + c * cc
-    inv = ((ca, c * h - b * i, b * f - c * e), (cb, a * i - c * g, c * d - a * f),
-           (cc, b * g - a * h, a * e - b * d))
+    if not det > 0.0:  # S not positive definite (or NaN): no usable update
+        return math.inf, [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    inv = [[ca / det, (c * h - b * i) / det, (b * f - c * e) / det],
+           [cb / det, (a * i - c * g) / det, (c * d - a * f) / det],
+           [cc / det, (b * g - a * h) / det, (a * e - b * d) / det]]
     r0, r1, r2 = r
-    return (r0 * (inv[0][0] * r0 + inv[0][1] * r1 + inv[0][2] * r2)
-            + r1 * (inv[1][0] * r0 + inv[1][1] * r1 + inv[1][2] * r2)
-            + r2 * (inv[2][0] * r0 + inv[2][1] * r1 + inv[2][2] * r2)) / det
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inv
+    nis = (r0 * (i00 * r0 + i01 * r1 + i02 * r2) + r1 * (i10 * r0 + i11 * r1 + i12 * r2)
+           + r2 * (i20 * r0 + i21 * r1 + i22 * r2))
+    return nis, inv
 
 
 @lru_cache(maxsize=8)
