@@ -17,10 +17,11 @@ from agrinav_ekf.model import (
     SPEED_COLS,
     SegmentModel,
     StateLayout,
+    antenna_offset,
     course_rows,
     forward_speed_rows,
+    gps_position_template,
     gps_velocity_rows,
-    h_gps_position,
 )
 from agrinav_ekf.update import (
     chi2_gate,
@@ -194,6 +195,8 @@ class EkfCore:
         self.cfg = config
         self.layout = layout
         self.lever = np.asarray(vehicle.gps_antenna_m, dtype=float)
+        self._lever_l = self.lever.tolist()
+        self._h_pos = gps_position_template(layout)
         self.x = init.x.copy()
         self.p = init.p.copy()
         self.t_s = init.t_s
@@ -277,7 +280,12 @@ class EkfCore:
         sh = hdop * cfg.r_pos_per_hdop_m * grow
         sv = vdop * cfg.r_alt_per_vdop_m * grow
         r = np.diag([sh * sh, sh * sh, sv * sv])
-        z_pred, h = h_gps_position(self.x, self.lever, roll_rad, pitch_rad, self.layout)
+        # h_gps_position, with the constant part of H built once
+        x = self.x
+        off, dpsi = antenna_offset(x.item(PSI), roll_rad, pitch_rad, self._lever_l)
+        h = self._h_pos.copy()
+        z_pred = h.dot(x) + off
+        h[0, PSI], h[1, PSI] = dpsi
         gate = self.gate_pos
         if self.gps_rejects >= cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # many in a row: the filter drifted, not the receiver
@@ -300,7 +308,7 @@ class EkfCore:
             _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
             zp, rows = gps_velocity_rows(v0, v1, psi, ddx, ddy)
             self._learn_speed_scale(speed_mps, math.hypot(zp[0], zp[1]))
-            ve, vn = float(vel_en_mps[0]), float(vel_en_mps[1])
+            ve, vn = np.asarray(vel_en_mps, dtype=float).tolist()
             self._apply("gps_velocity", np.array([ve - zp[0], vn - zp[1]]), np.array(rows),
                         self.r_vel, self.gate_vel, _C0)
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:

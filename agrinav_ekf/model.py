@@ -380,33 +380,45 @@ def _rz(psi_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def antenna_offset(psi_rad: float, roll_rad: float, pitch_rad: float,
+                   lever_arm_m: list[float]) -> tuple[list[float], list[float]]:
+    """The lever arm in the global frame ``R(phi, theta, psi) r_GPS`` (3 floats, m, eq. 3)
+    and its derivative with respect to psi (East and North, m/rad; Up does not depend on
+    psi), from Python floats (rad, m)."""
+    # scalar math: rotating one 3-vector costs less than building the matrices
+    l0, l1, l2 = lever_arm_m
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    r0 = cp * l0 + sp * sr * l1 + sp * cr * l2  # r_level = Ry(pitch) Rx(roll) r_GPS
+    r1 = cr * l1 - sr * l2
+    r2 = -sp * l0 + cp * sr * l1 + cp * cr * l2
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    # d/dpsi Rz r_level = Rz GEN r_level
+    return [c * r0 - s * r1, s * r0 + c * r1, r2], [-s * r0 - c * r1, c * r0 - s * r1]
+
+
+def gps_position_template(layout: StateLayout) -> np.ndarray:
+    """The GPS position Jacobian (3, n) without its heading column: identity on p and the
+    colored-error rows ``C_x``, ``C_y`` (eq. 2, 15); ``template @ x`` is ``p + C delta``."""
+    h = np.zeros((3, layout.n))
+    h[0, 0] = h[1, 1] = h[2, 2] = 1.0
+    if layout.colored is not None:
+        h[0, layout.dx] = layout.colored.c_x
+        h[1, layout.dy] = layout.colored.c_y
+    return h
+
+
 def h_gps_position(x: np.ndarray, lever_arm_m: np.ndarray, roll_rad: float, pitch_rad: float,
                    layout: StateLayout) -> tuple[np.ndarray, np.ndarray]:
     """Predicted antenna position (3,) in the global frame, m, and its Jacobian (3, n).
 
     Eq. (3) inverted (``p + R r_GPS``) plus the colored error ``C delta`` (eq. 2, 15).
     """
-    # scalar math: rotating one 3-vector costs less than building the matrices
-    l0, l1, l2 = lever_arm_m.tolist()
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    r0 = cp * l0 + sp * sr * l1 + sp * cr * l2  # r_level = Ry(pitch) Rx(roll) r_GPS
-    r1 = cr * l1 - sr * l2
-    r2 = -sp * l0 + cp * sr * l1 + cp * cr * l2
-    xl = x.tolist()
-    c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
-    z = [xl[0] + (c * r0 - s * r1), xl[1] + (s * r0 + c * r1), xl[2] + r2]
-    h = np.zeros((3, layout.n))
-    h[0, 0] = h[1, 1] = h[2, 2] = 1.0
-    h[0, PSI] = -s * r0 - c * r1  # d/dpsi Rz r_level = Rz GEN r_level
-    h[1, PSI] = c * r0 - s * r1
-    if layout.colored is not None:
-        m = layout.colored
-        z[0] += float(np.dot(m.c_x, x[layout.dx]))
-        z[1] += float(np.dot(m.c_y, x[layout.dy]))
-        h[0, layout.dx] = m.c_x
-        h[1, layout.dy] = m.c_y
-    return np.array(z), h
+    h = gps_position_template(layout)
+    off, dpsi = antenna_offset(x.item(PSI), roll_rad, pitch_rad, lever_arm_m.tolist())
+    z = h.dot(x) + off
+    h[0, PSI], h[1, PSI] = dpsi
+    return z, h
 
 
 def gps_velocity_rows(v_e_mps: float, v_n_mps: float, psi_rad: float, ddv_x_mps: float,

@@ -126,27 +126,46 @@ def joseph_update_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block
     w = h_block.shape[1]
     hp = h_block.dot(p[c0:c0 + w])  # H P: only the rows of P under H's columns
     s = hp[:, c0:c0 + w].dot(h_block.T) + r
-    s_inv = inverse_small(s)
-    nis = float(resid.dot(s_inv.dot(resid)))
+    nis, s_inv = _nis_inverse(s, resid)
     if not nis <= gate:  # also catches NaN
         return UpdateResult(x, p, nis, False)
     x_new, p_new = joseph_gain_block(x, p, resid, h_block, c0, hp, s_inv, r)
     return UpdateResult(x_new, p_new, nis, True)
 
 
+def _nis_inverse(s: np.ndarray, resid: np.ndarray) -> tuple[float, np.ndarray]:
+    """NIS ``resid^T S^-1 resid`` and ``S^-1``; for 2 and 3 rows in scalar math (NaN when S
+    is not positive definite, so that the update is rejected whatever the gate)."""
+    m = s.shape[0]
+    if m == 3:
+        nis, inv = nis3_plus(s.tolist(), 0.0, resid.tolist())
+        return nis, np.array(inv)
+    if m == 2:
+        (a, b), (c, d) = s.tolist()
+        det = a * d - b * c
+        if not (det > 0.0 and a > 0.0):
+            return math.nan, np.full((2, 2), math.nan)
+        i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+        r0, r1 = resid.tolist()
+        return r0 * (i00 * r0 + i01 * r1) + r1 * (i10 * r0 + i11 * r1), np.array(
+            [[i00, i01], [i10, i11]])
+    s_inv = inverse_small(s)
+    return float(resid.dot(s_inv.dot(resid))), s_inv
+
+
 def nis3_plus(m: list[list[float]], var: float, r: list[float]
               ) -> tuple[float, list[list[float]]]:
     """``r^T S^-1 r`` and ``S^-1`` for ``S = m + var I``, with ``m`` 3x3 and ``r`` 3 given as
-    Python lists (scalar math: cheaper than any numpy call at this size); an infinite NIS
-    when S is not positive definite."""
+    Python lists (scalar math: cheaper than any numpy call at this size); NaN when S is not
+    positive definite, so that the update is rejected whatever the gate."""
     (a, b, c), (d, e, f), (g, h, i) = m
     a += var
     e += var
     i += var
     ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
     det = a * ca + b * cb + c * cc
-    if not det > 0.0:  # S not positive definite (or NaN): no usable update
-        return math.inf, [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    if not (det > 0.0 and a > 0.0 and a * e > b * d):  # S not positive definite, or NaN
+        return math.nan, [[math.nan] * 3 for _ in range(3)]
     inv = [[ca / det, (c * h - b * i) / det, (b * f - c * e) / det],
            [cb / det, (a * i - c * g) / det, (c * d - a * f) / det],
            [cc / det, (b * g - a * h) / det, (a * e - b * d) / det]]

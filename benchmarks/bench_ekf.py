@@ -3,7 +3,8 @@
 Run by hand: ``.venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s S]``.
 
 1. ``parallel-ii`` simulated for an hour (100 Hz IMU, 1 Hz GPS, 10 Hz wheel and radar),
-   preprocessed by the front end; ``EkfBackend().run`` timed (best of ``--repeat``).
+   preprocessed by the front end; ``EkfBackend().run`` timed (best of ``--repeat``, wall
+   and CPU time), and ``EkfBackend(smooth=True).run`` (forward pass + RTS).
 2. The peer: the same 13-state model run through filterpy's ``ExtendedKalmanFilter`` the
    way that library is used, one predict per IMU sample (F and Q of that 10 ms step from
    ``agrinav_ekf.model``, P = F P F^T + Q inside filterpy) and ``update`` for every wheel,
@@ -12,12 +13,14 @@ Run by hand: ``.venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s
    factor is over that span.
 3. A plain numpy predict loop (P = F P F^T + Q at 100 Hz, F fixed), DESIGN.md's other peer.
 
-Prints the figures and the ratios.
+Prints the figures, the ratios side by side, and the machine's load average (the 2 cores
+are shared: a loaded machine gives lower factors; the CPU-time factor is less affected).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -155,21 +158,25 @@ def main() -> None:
           f"{time.perf_counter() - t:.1f} s: {len(stream.imu)} IMU samples, "
           f"{len(stream.gps_pos)} fixes, {len(stream.wheel)} wheel, {len(stream.radar)} radar")
 
-    walls = []
+    load0 = os.getloadavg()
+    walls, cpus = [], []
     traj = None
     for _ in range(max(args.repeat, 1)):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         traj = EkfBackend().run(stream)
         walls.append(time.perf_counter() - t)
-    ours = min(walls)
+        cpus.append(time.process_time() - c)
+    ours, ours_cpu = min(walls), min(cpus)
     span = float(traj.t_s[-1] - traj.t_s[0])
-    print(f"agrinav_ekf batch: {ours:.2f} s for {span:.0f} s -> {span / ours:,.0f}x real "
-          f"time ({len(traj)} estimates at 10 Hz; runs: "
-          f"{', '.join(f'{w:.2f}' for w in walls)} s)")
+    rtf = span / ours
+    print(f"agrinav_ekf batch: {ours:.2f} s for {span:.0f} s -> {rtf:,.0f}x real time "
+          f"(CPU {ours_cpu:.2f} s -> {span / ours_cpu:,.0f}x; {len(traj)} estimates at 10 Hz; "
+          f"runs: {', '.join(f'{w:.2f}' for w in walls)} s)")
     t = time.perf_counter()
     EkfBackend(smooth=True).run(stream)
     ws = time.perf_counter() - t
-    print(f"agrinav_ekf batch + RTS: {ws:.2f} s -> {span / ws:,.0f}x real time")
+    rtf_s = span / ws
+    print(f"agrinav_ekf batch + RTS: {ws:.2f} s -> {rtf_s:,.0f}x real time")
 
     peer_wall, peer_span, pt, pp = filterpy_peer(stream, args.peer_s)
     peer_rtf = peer_span / peer_wall
@@ -187,9 +194,15 @@ def main() -> None:
     np_rtf = 1.0 / (wl / n * 100)
     print(f"plain numpy 13-state predict loop: {wl / n * 1e6:.1f} us per predict -> "
           f"{np_rtf:,.0f}x real time at 100 Hz (predict only)")
-    print(f"ratio agrinav_ekf / filterpy: {(span / ours) / peer_rtf:.1f}x; "
-          f"agrinav_ekf / numpy predict loop: {(span / ours) / np_rtf:.1f}x; target >= 1000x "
-          f"real time: {'met' if span / ours >= 1000 else 'NOT met'} on this machine now")
+    load1 = os.getloadavg()
+    print()
+    print(f"{'':34s}{'x real time':>12s}{'vs filterpy':>13s}{'vs numpy loop':>15s}")
+    for name, f in (("agrinav_ekf batch", rtf), ("agrinav_ekf batch + RTS", rtf_s),
+                    ("filterpy EKF (same model)", peer_rtf), ("numpy predict loop", np_rtf)):
+        print(f"{name:34s}{f:12,.0f}{f / peer_rtf:12.1f}x{f / np_rtf:14.1f}x")
+    print(f"target >= 1000x real time for the batch EKF: "
+          f"{'met' if rtf >= 1000 else 'NOT met'} on this machine now (load average "
+          f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end, {os.cpu_count()} cores)")
 
 
 if __name__ == "__main__":
