@@ -380,79 +380,66 @@ class EkfCore:
         slip = self.cfg.wheel_slip_sigma * wheel_mps
         return wheel_mps * k, self.var_wheel + slip * slip
 
-    def _speed_model(self, roll_rad: float, pitch_rad: float
-                     ) -> tuple[list[float], np.ndarray, np.ndarray, list[list[float]]]:
-        """Predicted tractor-axes velocity (3 floats), the Jacobian's v/psi columns (3, 4),
-        ``H P`` (3, n) and ``H P H^T`` (3x3 lists) at the current state."""
-        _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()
-        zp, rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
-        hb = np.array(rows)
-        hp = hb.dot(self.p[SPEED_COLS])  # H is zero outside the v and psi columns
-        return zp, hb, hp, hp[:, SPEED_COLS].dot(hb.T).tolist()
-
-    def _speed_gain(self, resid: list[float], hb: np.ndarray, hp: np.ndarray,
-                    s_inv: list[list[float]], var: float) -> None:
-        """Apply a gated-in 3-row speed update with residual ``resid`` (m/s), inverse
-        innovation covariance ``s_inv`` and noise ``R = var I`` (m^2/s^2)."""
-        self.x, self.p = joseph_gain_block(self.x, self.p, np.array(resid), hb, _C0, hp,
-                                           np.array(s_inv), var)
-        self._after_update()
-
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
-        """Wheel or radar forward speed, m/s (signed); a wheel reading is slip-corrected
-        (:meth:`_wheel_corrected`), a radar reading that passes the gate updates the slip
-        ratio after its use."""
+        """Wheel or radar forward speed, m/s (signed), on its own (:meth:`speeds`)."""
         if radar:
-            z0, var = speed_mps * self.speed_scale, self.var_radar
+            self.speeds(None, speed_mps, roll_rad, pitch_rad)
         else:
-            z0, var = self._wheel_corrected(speed_mps)
-        zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
-        resid = [z0 - zp[0], -zp[1], -zp[2]]
-        nis, s_inv = nis3_plus(m, var, resid)
-        kind = "radar" if radar else "wheel"
-        if not nis <= self.gate_speed:  # also catches NaN
-            self.counts.bump("rejected", kind)
-            return
-        self._speed_gain(resid, hb, hp, s_inv, var)
-        self.counts.bump("accepted", kind)
-        if radar:
-            self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
+            self.speeds(speed_mps, None, roll_rad, pitch_rad)
 
-    def speeds(self, wheel_mps: float, radar_mps: float, roll_rad: float, pitch_rad: float
-               ) -> None:
-        """Wheel and radar speeds of the same instant, m/s. Each is gated on its own; the
-        two that pass are fused by inverse-variance weight into one 3-row update, which is
-        exactly the joint update (same H, diagonal R) at a third of the cost. The wheel is
-        slip-corrected with the ratio known before this pair (as the streaming path, which
-        sees the wheel first); the pair then updates the ratio."""
-        raw_wheel = wheel_mps
-        wheel_mps, vw = self._wheel_corrected(wheel_mps)
-        vr = self.var_radar
-        zp, hb, hp, m = self._speed_model(roll_rad, pitch_rad)
-        z0, r1, r2 = zp[0], -zp[1], -zp[2]
-        rw = [wheel_mps - z0, r1, r2]
-        rr = [radar_mps * self.speed_scale - z0, r1, r2]
-        nis_w, inv_w = nis3_plus(m, vw, rw)
-        nis_r, inv_r = nis3_plus(m, vr, rr)
-        ok_w = nis_w <= self.gate_speed
-        ok_r = nis_r <= self.gate_speed
+    def speeds(self, wheel_mps: float | None, radar_mps: float | None, roll_rad: float,
+               pitch_rad: float) -> None:
+        """Wheel and radar speeds of the same instant, m/s (signed; either may be None);
+        tractor roll and pitch, rad.
+
+        Each is gated on its own; the two that pass are fused by inverse-variance weight
+        into one 3-row update, which is exactly the joint update (same H, diagonal R) at a
+        third of the cost. The wheel is slip-corrected (:meth:`_wheel_corrected`) with the
+        ratio known before this pair (as the streaming path, which sees the wheel first);
+        a radar reading that passes the gate then updates the ratio (gated spikes do not).
+        """
+        # the filter's hottest path (20 calls per simulated second): scalar math on Python
+        # floats, and numpy only on (3, n) blocks, where the call overhead is the cost
+        p = self.p
+        _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()
+        (z0, z1, z2), rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
+        hb = np.array(rows)  # H is zero outside the v and psi columns
+        hp = hb.dot(p[SPEED_COLS])  # H P
+        m = hp[:, SPEED_COLS].dot(hb.T).tolist()  # H P H^T
+        gate = self.gate_speed
+        ok_w = ok_r = False
+        if wheel_mps is not None:
+            wheel_mps, vw = self._wheel_corrected(wheel_mps)
+            rw = [wheel_mps - z0, -z1, -z2]
+            nis, inv_w = nis3_plus(m, vw, rw)
+            ok_w = nis <= gate  # False for NaN
+        if radar_mps is not None:
+            vr = self.var_radar
+            rr = [radar_mps * self.speed_scale - z0, -z1, -z2]
+            nis, inv_r = nis3_plus(m, vr, rr)
+            ok_r = nis <= gate
         if ok_w and ok_r:
             iw, ir = 1.0 / vw, 1.0 / vr
-            fw, fr = iw / (iw + ir), ir / (iw + ir)
             var = 1.0 / (iw + ir)
-            _, inv = nis3_plus(m, var, rw)
-            self._speed_gain([fw * rw[0] + fr * rr[0], r1, r2], hb, hp, inv, var)
+            resid = [(iw * rw[0] + ir * rr[0]) * var, -z1, -z2]
+            _, inv = nis3_plus(m, var, resid)
         elif ok_w:
-            self._speed_gain(rw, hb, hp, inv_w, vw)
+            resid, inv, var = rw, inv_w, vw
         elif ok_r:
-            self._speed_gain(rr, hb, hp, inv_r, vr)
-        if ok_r:
-            self._observe_slip(raw_wheel, radar_mps)
+            resid, inv, var = rr, inv_r, vr
+        if ok_w or ok_r:
+            self.x, self.p = joseph_gain_block(self.x, p, np.array(resid), hb, _C0, hp,
+                                               np.array(inv), var)
+            self._after_update()
         acc, rej = self.counts.accepted, self.counts.rejected
-        t = acc if ok_w else rej
-        t["wheel"] = t.get("wheel", 0) + 1
-        t = acc if ok_r else rej
-        t["radar"] = t.get("radar", 0) + 1
+        if wheel_mps is not None:
+            t = acc if ok_w else rej
+            t["wheel"] = t.get("wheel", 0) + 1
+        if radar_mps is not None:
+            t = acc if ok_r else rej
+            t["radar"] = t.get("radar", 0) + 1
+            if ok_r:
+                self._observe_slip(self._last_wheel_mps, radar_mps)
 
     def magnetometer(self, heading_rad: float) -> None:
         """Calibrated magnetometer heading, rad (ENU)."""
