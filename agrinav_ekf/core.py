@@ -161,9 +161,8 @@ class Startup:
         c, s = math.cos(psi), math.sin(psi)
         x[3], x[4] = speed * c, speed * s
         x[PSI] = psi
-        from agrinav_ekf.model import _rp, _rz
-
-        r = _rz(psi) @ (_rp(self.roll_rad, self.pitch_rad) @ self.lever)
+        r = np.array(antenna_offset(psi, self.roll_rad, self.pitch_rad,
+                                    self.lever.tolist())[0])
         x[0:3] = pos - r + x[3:6] * (t_s - t_fix)
         p = np.zeros((lay.n, lay.n))
         sig_h = hdop * cfg.r_pos_per_hdop_m

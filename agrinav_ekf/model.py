@@ -36,9 +36,7 @@ NAV = 7
 # the columns (v_E, v_N, v_U, psi) outside which the speed, GPS velocity and heading
 # Jacobians are zero
 SPEED_COLS = slice(3, 7)
-
-# d Rz(psi) / d psi = Rz(psi) @ _GEN (3x3 generator of rotations about z)
-_GEN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+# "GEN" in the comments: [[0, -1, 0], [1, 0, 0], [0, 0, 0]], d Rz(psi) / d psi = Rz(psi) GEN
 
 
 @dataclass(frozen=True)
@@ -273,8 +271,6 @@ class ColoredDiscretizer:
         return out[0], out[2], out[1], out[3]
 
 
-
-
 def _blocks3(phi_d: np.ndarray | None, layout: StateLayout
              ) -> tuple[tuple[float, ...], ...] | None:
     """The rows of a colored transition made of two 3x3 blocks (East, North; nothing
@@ -366,18 +362,6 @@ class SegmentModel:
 
 
 # -------------------------------------------------------------------------- measurements
-
-
-def _rp(roll_rad: float, pitch_rad: float) -> np.ndarray:
-    """``Ry(pitch) Rx(roll)``: tractor axes to the level heading frame."""
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    return np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
-
-
-def _rz(psi_rad: float) -> np.ndarray:
-    c, s = np.cos(psi_rad), np.sin(psi_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def antenna_offset(psi_rad: float, roll_rad: float, pitch_rad: float,
