@@ -68,6 +68,9 @@ def joseph_update(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h: np.ndarray
     Rejected (state unchanged) when the NIS exceeds ``gate``. The covariance update is the
     Joseph form ``(I - K H) P (I - K H)^T + K R K^T``; the heading is wrapped. ``pht``
     (``P H^T``) and ``s`` (``H P H^T + R``) may be passed when the caller has them.
+
+    The plain dense form: the filter runs :func:`joseph_update_block` (the same update with
+    the zero columns of H left out), which the tests check against this.
     """
     if pht is None:
         pht = p @ h.T
@@ -113,7 +116,7 @@ def joseph_gain_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: 
     x_new[PSI] = (x_new.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
     n_ = p - hp.T.dot(kt)
     hn = h_block.dot(n_[c0:c0 + h_block.shape[1]])
-    rkt = r * kt if isinstance(r, float) else r.dot(kt)
+    rkt = r * kt if isinstance(r, (float, int)) else r.dot(kt)
     # symmetric up to rounding; EkfCore symmetrizes it periodically
     return x_new, n_ - kt.T.dot(hn - rkt)
 
