@@ -397,7 +397,7 @@ class EkfCore:
         ratio known before this pair (as the streaming path, which sees the wheel first);
         a radar reading that passes the gate then updates the ratio (gated spikes do not).
         """
-        # the filter's hottest path (20 calls per simulated second): scalar math on Python
+        # the filter's hottest path (10 pairs per simulated second): scalar math on Python
         # floats, and numpy only on (3, n) blocks, where the call overhead is the cost
         p = self.p
         _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()

@@ -454,7 +454,7 @@ def forward_speed_rows(v_e_mps: float, v_n_mps: float, v_u_mps: float, psi_rad: 
     """Velocity in tractor axes ``R^T v`` (3 floats, m/s) and its derivative with respect
     to ``(v_E, v_N, v_U, psi)`` (3 rows of 4; the Jacobian's only non-zero columns), from
     the velocity (m/s), heading, roll and pitch (rad) as Python floats (eq. 6-7)."""
-    # unrolled scalar math: this runs 20 times per simulated second, and numpy costs more
+    # unrolled scalar math: this runs 10 times per simulated second, and numpy costs more
     # than the arithmetic at this size
     c, s = math.cos(psi_rad), math.sin(psi_rad)
     l0, l1 = c * v_e_mps + s * v_n_mps, -s * v_e_mps + c * v_n_mps  # Rz^T v
