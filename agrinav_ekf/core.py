@@ -12,27 +12,28 @@ from agrinav.config import VehicleConfig
 from agrinav.frames import wrap_angle
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.model import (
+    NAV,
     PSI,
+    SPEED_COLS,
     SegmentModel,
     StateLayout,
-    h_course_from_velocity,
-    h_forward_speed,
-    h_gps_position,
-    h_gps_velocity,
-    h_heading,
-    process_noise,
+    antenna_offset,
+    course_rows,
+    forward_speed_rows,
+    gps_position_template,
+    gps_velocity_rows,
 )
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    innovation,
-    inv3,
-    joseph_known_gain,
-    joseph_update,
-    nis3,
+    joseph_gain_block,
+    joseph_update_block,
+    nis3_plus,
 )
 
-_SPEED_Z = np.zeros(3)
+_C0 = SPEED_COLS.start
+# d psi / d (v_E, v_N, v_U, psi): the heading rows of GPS course and magnetometer (eq. 15)
+_HEADING_ROW = [0.0, 0.0, 0.0, 1.0]
 
 
 @dataclass
@@ -160,9 +161,8 @@ class Startup:
         c, s = math.cos(psi), math.sin(psi)
         x[3], x[4] = speed * c, speed * s
         x[PSI] = psi
-        from agrinav_ekf.model import _rp, _rz
-
-        r = _rz(psi) @ (_rp(self.roll_rad, self.pitch_rad) @ self.lever)
+        r = np.array(antenna_offset(psi, self.roll_rad, self.pitch_rad,
+                                    self.lever.tolist())[0])
         x[0:3] = pos - r + x[3:6] * (t_s - t_fix)
         p = np.zeros((lay.n, lay.n))
         sig_h = hdop * cfg.r_pos_per_hdop_m
@@ -194,6 +194,8 @@ class EkfCore:
         self.cfg = config
         self.layout = layout
         self.lever = np.asarray(vehicle.gps_antenna_m, dtype=float)
+        self._lever_l = self.lever.tolist()
+        self._h_pos = gps_position_template(layout)
         self.x = init.x.copy()
         self.p = init.p.copy()
         self.t_s = init.t_s
@@ -210,8 +212,6 @@ class EkfCore:
                                      config.colored_exact_phi)
         c = config
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
-        self.r_wheel = np.eye(3) * c.r_wheel_mps**2
-        self.r_radar = np.eye(3) * c.r_radar_mps**2
         self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
         # wheel slip: running radar/wheel ratio (None until a pair has been seen)
         self.wheel_scale: float | None = None
@@ -230,49 +230,54 @@ class EkfCore:
                 ) -> None:
         """Propagate over a segment of ``t_s`` seconds with the given input increments
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
+        t_s = float(t_s)  # Python floats: numpy scalars make the scalar math below slower
         x0 = self.x
-        x, f, q0 = self.segments.step(x0, t_s, dpsi_rad, dv_mps, dp_m)
-        x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        x, f, q0 = self.segments.step(x0, t_s, float(dpsi_rad), dv_mps, dp_m)
+        x[PSI] = (x.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
         self.x = x
         p = self.p
         # the start half of the heading noise (and any extra, all at the start)
         p[PSI, PSI] += (0.5 * self.q_psi + self.q_psi_extra) * t_s
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
-        self.p = f @ p @ f.T + q0
+        p = f.dot(p).dot(f.T)  # ndarray.dot: cheaper than np.dot's dispatch at this size
+        p += q0
         if self.q_pos_speed:  # EkfConfig.q_pos_per_speed: horizontal noise grows with v
-            dq = self.q_pos_speed * (x0[3] * x0[3] + x0[4] * x0[4]) * t_s
-            self.p[0, 0] += dq
-            self.p[1, 1] += dq
+            v_e, v_n = x0.item(3), x0.item(4)
+            dq = self.q_pos_speed * (v_e * v_e + v_n * v_n) * t_s
+            p[0, 0] += dq
+            p[1, 1] += dq
+        self.p = p
         self.t_s += t_s
 
     def segment_model(self, x: np.ndarray, t_s: float, dv_mps: np.ndarray, dp_m: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
-        """Transition and process noise of one segment linearized at ``x`` (for RTS)."""
-        _, f, _ = self.segments.step(x, t_s, 0.0, dv_mps, dp_m)
-        phi_dx, phi_dy, qd_dx, qd_dy = self.segments.disc(t_s)
-        q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy,
-                          self.layout)
+        """Transition and process noise of one segment linearized at ``x`` (for RTS); F is
+        the segment model's cached array (:meth:`SegmentModel.step`): use it at once."""
+        t_s = float(t_s)
+        _, f, q0 = self.segments.step(x, t_s, 0.0, dv_mps, dp_m)
+        # process_noise(f, ...) is Q0 plus the start half of the heading noise carried by F;
+        # any extra heading noise (gyro bias, the value now: RTS runs after the forward
+        # pass) enters at the start as in predict
+        g = f[:, PSI]
+        q = q0 + ((0.5 * self.q_psi + self.q_psi_extra) * t_s) * np.outer(g, g)
         if self.q_pos_speed:  # as in predict
-            dq = self.q_pos_speed * (x[3] * x[3] + x[4] * x[4]) * t_s
+            v_e, v_n = x.item(3), x.item(4)
+            dq = self.q_pos_speed * (v_e * v_e + v_n * v_n) * t_s
             q[0, 0] += dq
             q[1, 1] += dq
-        if self.q_psi_extra:  # the value now (the smoother runs after the forward pass)
-            g = f[:, PSI]
-            q += self.q_psi_extra * t_s * np.outer(g, g)
         return f, q
 
     # ---------------------------------------------------------------- updates
-    def _apply(self, kind: str | None, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
-               gate: float, pht: np.ndarray | None = None, s: np.ndarray | None = None
-               ) -> bool:
-        res = joseph_update(self.x, self.p, resid, h, r, gate, pht, s)
+    def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
+               gate: float, c0: int = 0) -> bool:
+        """Gate and update (:func:`joseph_update_block`); ``h`` (m, w) holds the Jacobian's
+        columns ``c0 : c0 + w`` (zero elsewhere), ``r`` (m, m) the noise."""
+        res = joseph_update_block(self.x, self.p, resid, h, c0, r, gate)
         if not res.accepted:
-            if kind is not None:
-                self.counts.bump("rejected", kind)
+            self.counts.bump("rejected", kind)
             return False
         self.x, self.p = res.x, res.p
-        if kind is not None:
-            self.counts.bump("accepted", kind)
+        self.counts.bump("accepted", kind)
         self._after_update()
         return True
 
@@ -291,7 +296,12 @@ class EkfCore:
         sh = hdop * cfg.r_pos_per_hdop_m * grow
         sv = vdop * cfg.r_alt_per_vdop_m * grow
         r = np.diag([sh * sh, sh * sh, sv * sv])
-        z_pred, h = h_gps_position(self.x, self.lever, roll_rad, pitch_rad, self.layout)
+        # h_gps_position, with the constant part of H built once
+        x = self.x
+        off, dpsi = antenna_offset(x.item(PSI), roll_rad, pitch_rad, self._lever_l)
+        h = self._h_pos.copy()
+        z_pred = h.dot(x) + off
+        h[0, PSI], h[1, PSI] = dpsi
         gate = self.gate_pos
         if self.gps_rejects >= cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # many in a row: the filter drifted, not the receiver
@@ -309,36 +319,39 @@ class EkfCore:
         ``delay_dv_mps`` (2,) and ``delay_dpsi_rad``: the IMU's velocity change (current
         heading frame) and yaw over the delay."""
         cfg = self.cfg
+        ddx, ddy = float(delay_dv_mps[0]), float(delay_dv_mps[1])
         if cfg.use_gps_velocity:
-            z_pred, h = h_gps_velocity(self.x, delay_dv_mps, self.layout)
-            self._learn_speed_scale(speed_mps, math.hypot(z_pred[0], z_pred[1]))
-            self._apply("gps_velocity", vel_en_mps - z_pred, h, self.r_vel, self.gate_vel)
+            _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
+            zp, rows = gps_velocity_rows(v0, v1, psi, ddx, ddy)
+            self._learn_speed_scale(speed_mps, math.hypot(zp[0], zp[1]))
+            ve, vn = np.asarray(vel_en_mps, dtype=float).tolist()
+            self._apply("gps_velocity", np.array([ve - zp[0], vn - zp[1]]), np.array(rows),
+                        self.r_vel, self.gate_vel, _C0)
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
             return
-        x = self.x
+        _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
         sig = math.radians(cfg.r_gps_course_deg)
         var = sig * sig + (cfg.course_speed_sigma_mps / speed_mps) ** 2
-        fwd = math.cos(x[PSI]) * x[3] + math.sin(x[PSI]) * x[4]
+        fwd = math.cos(psi) * v0 + math.sin(psi) * v1
         offset = -delay_dpsi_rad + (math.pi if fwd < 0 else 0.0)
-        z1, h1 = h_heading(x, offset, self.layout)
-        zs, hs, vs = [z1], [h1], [var]
-        if cfg.course_velocity_rows and math.hypot(x[3], x[4]) >= cfg.min_course_speed_mps:
-            z2, h2 = h_course_from_velocity(x, delay_dv_mps, self.layout)
+        zs, rows = [psi + offset], [_HEADING_ROW]
+        if cfg.course_velocity_rows and math.hypot(v0, v1) >= cfg.min_course_speed_mps:
+            z2, row2 = course_rows(v0, v1, psi, ddx, ddy)
             zs.append(z2)
-            hs.append(h2)
-            vs.append(var)
-        self._heading_update("gps_course", course_rad, zs, hs, vs)
+            rows.append(row2)
+        self._heading_update("gps_course", course_rad, zs, rows, var)
 
-    def _heading_update(self, kind: str, z: float, zs: list[np.ndarray],
-                        hs: list[np.ndarray], vs: list[float]) -> None:
-        z_pred = np.concatenate(zs)
-        rows = tuple(range(z_pred.shape[0]))
-        resid = innovation(np.full(z_pred.shape[0], z), z_pred, rows)
-        gate = chi2_gate(self.cfg.gate_heading, len(rows))
+    def _heading_update(self, kind: str, z: float, zs: list[float], rows: list[list[float]],
+                        var: float) -> None:
+        """Heading ``z`` (rad) against the predictions ``zs`` (rad) with Jacobian rows over
+        :data:`SPEED_COLS` and noise ``var`` (rad^2) each; residuals wrapped."""
+        m = len(zs)
+        resid = np.array([(z - zp + math.pi) % (2.0 * math.pi) - math.pi for zp in zs])
+        gate = chi2_gate(self.cfg.gate_heading, m)
         n_rej = self.heading_rejects.get(kind, 0)
         if n_rej >= self.cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # a run of rejections: the filter's heading is what is off
-        ok = self._apply(kind, resid, np.vstack(hs), np.diag(vs), gate)
+        ok = self._apply(kind, resid, np.array(rows), np.diag([var] * m), gate, _C0)
         self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
     def _learn_speed_scale(self, gps_speed_mps: float, predicted_speed_mps: float) -> None:
@@ -384,81 +397,80 @@ class EkfCore:
         return wheel_mps * k, self.var_wheel + slip * slip
 
     def speed(self, speed_mps: float, radar: bool, roll_rad: float, pitch_rad: float) -> None:
-        """Wheel or radar forward speed, m/s (signed); a wheel reading is slip-corrected
-        (:meth:`_wheel_corrected`), a radar reading that passes the gate updates the slip
-        ratio after its use."""
-        z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
-        z = _SPEED_Z.copy()
+        """Wheel or radar forward speed, m/s (signed), on its own (:meth:`speeds`)."""
         if radar:
-            z[0] = speed_mps * self.speed_scale
-            if self._apply("radar", z - z_pred, h, self.r_radar, self.gate_speed):
-                self._observe_slip(self._last_wheel_mps, speed_mps)  # gated spikes: not
+            self.speeds(None, speed_mps, roll_rad, pitch_rad)
         else:
-            z[0], var = self._wheel_corrected(speed_mps)
-            self._apply("wheel", z - z_pred, h, np.eye(3) * var, self.gate_speed)
+            self.speeds(speed_mps, None, roll_rad, pitch_rad)
 
-    def speeds(self, wheel_mps: float, radar_mps: float, roll_rad: float, pitch_rad: float
-               ) -> None:
-        """Wheel and radar speeds of the same instant, m/s. Each is gated on its own; the
-        two that pass are fused by inverse-variance weight into one 3-row update, which is
-        exactly the joint update (same H, diagonal R) at a third of the cost. The wheel is
-        slip-corrected with the ratio known before this pair (as the streaming path, which
-        sees the wheel first); the pair then updates the ratio."""
-        raw_wheel = wheel_mps
-        wheel_mps, vw = self._wheel_corrected(wheel_mps)
-        z_pred, h = h_forward_speed(self.x, roll_rad, pitch_rad, self.layout)
-        pht = self.p @ h.T
-        hph = h @ pht
-        zp = z_pred.tolist()
-        rw = [wheel_mps - zp[0], -zp[1], -zp[2]]
-        rr = [radar_mps * self.speed_scale - zp[0], -zp[1], -zp[2]]
-        m = hph.tolist()
-        vr = self.var_radar
-        sw = [[m[0][0] + vw, m[0][1], m[0][2]], [m[1][0], m[1][1] + vw, m[1][2]],
-              [m[2][0], m[2][1], m[2][2] + vw]]
-        sr = [[m[0][0] + vr, m[0][1], m[0][2]], [m[1][0], m[1][1] + vr, m[1][2]],
-              [m[2][0], m[2][1], m[2][2] + vr]]
-        ok_w = nis3(sw, rw) <= self.gate_speed
-        ok_r = nis3(sr, rr) <= self.gate_speed
+    def speeds(self, wheel_mps: float | None, radar_mps: float | None, roll_rad: float,
+               pitch_rad: float) -> None:
+        """Wheel and radar speeds of the same instant, m/s (signed; either may be None);
+        tractor roll and pitch, rad.
+
+        Each is gated on its own; the two that pass are fused by inverse-variance weight
+        into one 3-row update, which is exactly the joint update (same H, diagonal R) at a
+        third of the cost. The wheel is slip-corrected (:meth:`_wheel_corrected`) with the
+        ratio known before this pair (as the streaming path, which sees the wheel first);
+        a radar reading that passes the gate then updates the ratio (gated spikes do not).
+        """
+        # the filter's hottest path (10 pairs per simulated second): scalar math on Python
+        # floats, and numpy only on (3, n) blocks, where the call overhead is the cost
+        p = self.p
+        _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()
+        (z0, z1, z2), rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
+        hb = np.array(rows)  # H is zero outside the v and psi columns
+        hp = hb.dot(p[SPEED_COLS])  # H P
+        m = hp[:, SPEED_COLS].dot(hb.T).tolist()  # H P H^T
+        gate = self.gate_speed
+        ok_w = ok_r = False
+        if wheel_mps is not None:
+            wheel_mps, vw = self._wheel_corrected(wheel_mps)
+            rw = [wheel_mps - z0, -z1, -z2]
+            nis, inv_w = nis3_plus(m, vw, rw)
+            ok_w = nis <= gate  # False for NaN
+        if radar_mps is not None:
+            vr = self.var_radar
+            rr = [radar_mps * self.speed_scale - z0, -z1, -z2]
+            nis, inv_r = nis3_plus(m, vr, rr)
+            ok_r = nis <= gate
+        if ok_w and ok_r:
+            iw, ir = 1.0 / vw, 1.0 / vr
+            var = 1.0 / (iw + ir)
+            resid = [(iw * rw[0] + ir * rr[0]) * var, -z1, -z2]
+            _, inv = nis3_plus(m, var, resid)
+        elif ok_w:
+            resid, inv, var = rw, inv_w, vw
+        elif ok_r:
+            resid, inv, var = rr, inv_r, vr
         if ok_w or ok_r:
-            if ok_w and ok_r:
-                iw, ir = 1.0 / vw, 1.0 / vr
-                fw, fr = iw / (iw + ir), ir / (iw + ir)
-                resid = [fw * rw[i] + fr * rr[i] for i in range(3)]
-                var = 1.0 / (iw + ir)
-                sv = [[m[0][0] + var, m[0][1], m[0][2]], [m[1][0], m[1][1] + var, m[1][2]],
-                      [m[2][0], m[2][1], m[2][2] + var]]
-            elif ok_w:
-                resid, var, sv = rw, vw, sw
-            else:
-                resid, var, sv = rr, vr, sr
-            self.x, self.p = joseph_known_gain(self.x, self.p, np.array(resid), h, pht,
-                                               np.array(inv3(sv)), var)
+            self.x, self.p = joseph_gain_block(self.x, p, np.array(resid), hb, _C0, hp,
+                                               np.array(inv), var)
             self._after_update()
-        if ok_r:
-            self._observe_slip(raw_wheel, radar_mps)
         acc, rej = self.counts.accepted, self.counts.rejected
-        t = acc if ok_w else rej
-        t["wheel"] = t.get("wheel", 0) + 1
-        t = acc if ok_r else rej
-        t["radar"] = t.get("radar", 0) + 1
+        if wheel_mps is not None:
+            t = acc if ok_w else rej
+            t["wheel"] = t.get("wheel", 0) + 1
+        if radar_mps is not None:
+            t = acc if ok_r else rej
+            t["radar"] = t.get("radar", 0) + 1
+            if ok_r:
+                self._observe_slip(self._last_wheel_mps, radar_mps)
 
     def magnetometer(self, heading_rad: float) -> None:
         """Calibrated magnetometer heading, rad (ENU)."""
         cfg = self.cfg
-        x = self.x
+        _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
         var = math.radians(cfg.r_mag_deg) ** 2
-        z1, h1 = h_heading(x, 0.0, self.layout)
-        zs, hs, vs = [z1], [h1], [var]
-        if cfg.course_velocity_rows and math.hypot(x[3], x[4]) >= cfg.min_course_speed_mps:
-            fwd = math.cos(x[PSI]) * x[3] + math.sin(x[PSI]) * x[4]
-            z2, h2 = h_course_from_velocity(x, np.zeros(2), self.layout)
+        zs, rows = [psi], [_HEADING_ROW]
+        if cfg.course_velocity_rows and math.hypot(v0, v1) >= cfg.min_course_speed_mps:
+            fwd = math.cos(psi) * v0 + math.sin(psi) * v1
+            z2, row2 = course_rows(v0, v1, psi, 0.0, 0.0)
             if fwd < 0:
                 z2 = z2 - math.pi  # reversing: the velocity points behind the heading
             zs.append(z2)
-            hs.append(h2)
-            vs.append(var)
-        self._heading_update("magnetometer", heading_rad, zs, hs, vs)
+            rows.append(row2)
+        self._heading_update("magnetometer", heading_rad, zs, rows, var)
 
     # ---------------------------------------------------------------- output
     def sigma_en_m(self) -> np.ndarray:
