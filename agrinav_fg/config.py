@@ -70,6 +70,11 @@ class FgConfig:
         course_min_speed_mps: course is used above this GPS speed, m/s.
         course_delay_sigma_s: uncertainty of the stream's GPS velocity delay, s; the course
             and velocity sigmas grow with the turn rate times this.
+        course_share_inflation: one course measurement feeds two factors (the velocity
+            across the course and the heading), so each takes its course noise times this
+            (sqrt 2: half the information each, not twice). Measured against 1 on the five
+            drives x three seeds: 0.02 m better in mean relative CEP95, road seed 3 3.34 ->
+            2.86 m.
         wheel_sigma_mps, radar_sigma_mps: forward speed sigmas, m/s.
         speed_huber_k: Huber threshold on speed residuals (sigmas).
         speed_scale_states: per keyframe a key ``s_k`` = [wheel factor, radar factor]
@@ -163,6 +168,7 @@ class FgConfig:
     course_sigma_rad: float | None = None
     course_min_speed_mps: float = 1.0
     course_delay_sigma_s: float = 0.4
+    course_share_inflation: float = math.sqrt(2.0)
     wheel_sigma_mps: float = 0.25
     radar_sigma_mps: float = 0.15
     speed_huber_k: float = 1.5

@@ -803,15 +803,19 @@ class FgStreaming:
         # speed and course are measured: along the course the speed noise, across it the
         # speed times the course noise (the receiver's 2 deg is 0.34 m/s across at 9.6 m/s;
         # an isotropic 0.1 m/s let course noise steer the track sideways on the road)
+        # the course noise feeds two factors (velocity across and heading) when the course
+        # is used: each carries a share of its information (course_share_inflation)
+        use_course = m.speed_mps >= self.cfg.course_min_speed_mps
+        share = self.cfg.course_share_inflation if use_course else 1.0
         sig_base = self.cfg.gps_vel_sigma_mps
         sig_across = math.hypot(sig_base, m.speed_mps * rate * dly,
-                                self._course_sigma_at(m.speed_mps) * m.speed_mps)
+                                share * self._course_sigma_at(m.speed_mps) * m.speed_mps)
         sig_along = math.hypot(sig_base, m.speed_mps * rate * dly)
         into.add(fac.gps_velocity_factor(
             xk, va, vb, w, _cross(omega, self._l_ant), m.vel_en_mps,
             fac.velocity_covariance_en(m.course_rad, sig_along, sig_across),
             self.cfg.gps_huber_k))
-        if m.speed_mps >= self.cfg.course_min_speed_mps:
+        if use_course:
             # course = heading + atan2(lateral, forward speed of the antenna)
             fwd = float(a.pose.rotation().matrix()[:, 0] @ a.vel_enu_mps)
             v_signed = m.speed_mps if fwd >= 0.0 else -m.speed_mps
@@ -819,7 +823,7 @@ class FgStreaming:
             if v_signed < 0.0:
                 psi += math.pi
             into.add(fac.heading_factor(xk, float(wrap_angle(psi)),
-                                        math.hypot(self._course_sigma, rate * dly),
+                                        math.hypot(share * self._course_sigma, rate * dly),
                                         self.cfg.gps_huber_k))
 
     # ------------------------------------------------------------------ solve
