@@ -304,24 +304,23 @@ def judge(d: DriveSummary, backends: tuple[str, ...]) -> tuple[list[str], bool]:
                              f"paper's {d.paper[1]:.1f} % by {d.paper[1] - r.mean:.1f} pp "
                              f"(allowed {ACCEPT_MARGIN_PP:g}){tail}; why: "
                              + "; ".join(_why(d, name, target)))
-    base = "ekf" if "ekf" in backends else judged
-    ekf = d.rel_pct.get(base) if base else None
-    if base is not None and SMOOTHER in backends:
+    # the smoother has to beat every EKF that ran: the paper-tuned one and the named tuning
+    for base in [e for e in ACCEPT_EKFS if e in backends] if SMOOTHER in backends else []:
+        ekf = d.rel_pct.get(base)
         fg = d.rel_pct.get(SMOOTHER)
         if fg is None or fg.n == 0 or ekf is None or ekf.n == 0:
             short = True
-            lines.append(f"smoother ({SMOOTHER}) vs EKF: not comparable ("
+            lines.append(f"smoother ({SMOOTHER}) vs {base}: not comparable ("
                          + "; ".join(_why(d, SMOOTHER if (fg is None or fg.n == 0) else base,
                                           None)) + ")")
         elif fg.mean >= ekf.mean:
-            lines.append(f"smoother ({SMOOTHER}) relative improvement {fg.text()} % >= EKF's "
-                         f"{ekf.text()} % — met")
+            lines.append(f"smoother ({SMOOTHER}) relative improvement {fg.text()} % >= "
+                         f"{base}'s {ekf.text()} % — met")
         else:
             short = True
-            target = ekf.mean
             lines.append(f"smoother ({SMOOTHER}) relative improvement {fg.text()} % is below "
-                         f"the EKF's {ekf.text()} % by {ekf.mean - fg.mean:.1f} pp; why: "
-                         + "; ".join(_why(d, SMOOTHER, target)))
+                         f"{base}'s {ekf.text()} % by {ekf.mean - fg.mean:.1f} pp; why: "
+                         + "; ".join(_why(d, SMOOTHER, ekf.mean)))
     for n, f in d.failures.items():
         lines.append(f"{n} failed on {len(f)} seed(s): {f[0]}")
     return lines, short

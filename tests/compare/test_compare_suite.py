@@ -49,7 +49,7 @@ def test_judge_says_plainly_where_and_why_it_falls_short():
     text = " ".join(lines)
     assert "falls short of the paper's 53.5 % by 23.5 pp" in text
     assert "at sigma 300 s its relative improvement is 60.0 %" in text
-    assert "below the EKF's" in text
+    assert "below ekf's" in text
 
 
 def test_suite_writes_the_side_by_side_report(sim_run, tmp_path, monkeypatch):

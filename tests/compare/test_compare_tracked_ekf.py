@@ -39,13 +39,18 @@ def test_registry_gives_the_named_tuning(sim_run):
 def test_suite_judges_the_tracked_ekf_and_reports_the_paper_one_beside_it():
     backends = ("gps", "ekf", "ekf-tracked", "fg")
     # random: paper 75.7, allowed down to 65.7
-    lines, short = su.judge(_drive({"ekf": 50.0, "ekf-tracked": 70.0, "fg": 60.0}), backends)
+    lines, short = su.judge(_drive({"ekf": 50.0, "ekf-tracked": 70.0, "fg": 75.0}), backends)
     text = "\n".join(lines)
     assert not short
     assert "ekf-tracked" in lines[0] and "— met" in lines[0]
     assert "falls short of the paper's 75.7 % by 25.7 pp" in text
     assert "not judged" in text
-    assert "smoother (fg) relative improvement 60.0 % >= EKF's 50.0 %" in text  # vs ekf
+    # the smoother is held to both EKFs
+    assert "smoother (fg) relative improvement 75.0 % >= ekf-tracked's 70.0 % — met" in text
+    assert "smoother (fg) relative improvement 75.0 % >= ekf's 50.0 % — met" in text
+    lines, short = su.judge(_drive({"ekf": 50.0, "ekf-tracked": 70.0, "fg": 60.0}), backends)
+    assert short  # above the paper-tuned EKF but below the tuned one
+    assert any("below ekf-tracked's 70.0 % by 10.0 pp" in x for x in lines)
     lines, short = su.judge(_drive({"ekf": 70.0, "ekf-tracked": 60.0, "fg": 80.0}), backends)
     assert short  # the judged one is short, whatever the paper-tuned one does
     assert su.judged_ekf(("gps", "ekf")) == "ekf"
