@@ -9,7 +9,7 @@ import math
 import signal
 
 from agrinav.console import EXIT_FAILED, EXIT_OK, summary, warn
-from agrinav.online.service import OnlineService, online_config
+from agrinav.online.service import ONLINE_BACKENDS, OnlineService, online_config
 
 SOURCES_HELP = """\
 sources (one or more):
@@ -60,8 +60,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("sources", nargs="+", metavar="SOURCE", help="input streams (below)")
-    p.add_argument("--backend", choices=("fg", "ekf"), default="fg",
-                   help="estimator: fg (GTSAM fixed-lag smoother) or ekf (default: fg)")
+    p.add_argument("--backend", choices=ONLINE_BACKENDS, default="fg",
+                   help="estimator: fg (GTSAM fixed-lag smoother), ekf (the paper's EKF) or "
+                   "ekf-tracked (the EKF with the yaw-gyro bias tracked; EkfConfig."
+                   "tracked_gyro) (default: fg)")
     p.add_argument("--lag", type=_positive, default=None, metavar="S",
                    help="fixed-lag smoother window, s (fg only; default: the back end's, 10 s)")
     p.add_argument("--nmea-out", action="append", default=[], metavar="URL",

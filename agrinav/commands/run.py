@@ -14,7 +14,9 @@ from pathlib import Path
 from agrinav.console import EXIT_OK, summary, warn
 from agrinav.errors import InputError
 
-BACKEND_CHOICES = ("ekf", "ekf-smooth", "fg", "fg-batch", "gps")
+# the registry's names (compare.backends.BACKENDS), listed here so that --help needs no
+# back-end import; a test keeps the two equal
+BACKEND_CHOICES = ("ekf", "ekf-tracked", "ekf-smooth", "fg", "fg-batch", "gps")
 
 
 def resolve_backend(backend: str, smooth: bool, batch: bool, lag_s: float | None) -> str:
@@ -24,7 +26,7 @@ def resolve_backend(backend: str, smooth: bool, batch: bool, lag_s: float | None
         raise InputError(f"unknown backend '{backend}' (expected one of "
                          f"{', '.join(BACKEND_CHOICES)})")
     family = backend.split("-")[0]
-    if smooth and family != "ekf":
+    if smooth and backend not in ("ekf", "ekf-smooth"):
         raise InputError(f"--smooth applies to the ekf backend, not '{backend}'")
     if batch and family != "fg":
         raise InputError(f"--batch applies to the fg backend, not '{backend}'")

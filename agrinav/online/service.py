@@ -49,6 +49,7 @@ from agrinav.online.nmea_out import GgaQuality, OutputFix, nmea_block
 from agrinav.online.outputs import NmeaOutputs, OutputSpec
 from agrinav.online.sources import InputMessage, Source, SourceSpec, make_source
 from agrinav.trajectory import Estimate
+from compare.backends import STREAMING_BACKENDS as ONLINE_BACKENDS
 
 SWITCH_INTERVAL_S = 0.0005  # GIL hand-over while the session runs (Python's default: 5 ms)
 PRESTART_MAX = 20_000  # messages held before the frame is known (200 s of 100 Hz IMU)
@@ -628,8 +629,9 @@ def online_config(sources: list[str], outputs: list[str] | None = None, backend:
     from agrinav.online.outputs import parse_output
     from agrinav.online.sources import SourceKind, parse_source
 
-    if backend not in ("fg", "ekf"):
-        raise InputError(f"--backend must be fg or ekf, got '{backend}'")
+    if backend not in ONLINE_BACKENDS:
+        raise InputError(f"--backend must be one of {', '.join(ONLINE_BACKENDS)}, "
+                         f"got '{backend}'")
     if lag_s is not None and not (lag_s > 0 and math.isfinite(lag_s)):
         raise InputError(f"--lag must be > 0 s, got {lag_s}")
     specs = tuple(parse_source(s) for s in sources)

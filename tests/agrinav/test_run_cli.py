@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agrinav.cli import main
+from agrinav.errors import InputError
 
 
 @pytest.fixture(scope="module")
@@ -87,3 +88,13 @@ def test_truncated_run_still_estimates(run_file, tmp_path, capsys):
     assert main(["run", str(cut), "-o", str(out)]) == 0
     captured = capsys.readouterr()
     assert out.exists() and captured.out.startswith("ekf: ")
+
+
+def test_run_offers_every_registry_backend():
+    from agrinav.commands.run import BACKEND_CHOICES, resolve_backend
+    from compare.backends import BACKENDS
+
+    assert sorted(BACKEND_CHOICES) == sorted(BACKENDS)
+    assert resolve_backend("ekf-tracked", False, False, None) == "ekf-tracked"
+    with pytest.raises(InputError, match="--smooth applies to the ekf backend"):
+        resolve_backend("ekf-tracked", True, False, None)
