@@ -46,7 +46,7 @@ def antenna_lever_level_m(lever_m: np.ndarray, roll_rad: np.ndarray, pitch_rad: 
     lx, ly, lz = (float(v) for v in lever_m)
     cr, sr = np.cos(roll_rad), np.sin(roll_rad)
     cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    # first two rows of Ry(pitch) Rx(roll) @ lever (model._rp)
+    # first two rows of Ry(pitch) Rx(roll) @ lever, as in model.antenna_offset
     return np.column_stack([cp * lx + sp * sr * ly + sp * cr * lz, cr * ly - sr * lz])
 
 
