@@ -13,7 +13,7 @@ from agrinav.console import EXIT_FAILED, EXIT_OK, Progress, summary, warn
 from agrinav.errors import InputError
 
 DEMO_RUN = DATA_DIR / "runs" / "parallel-ii.mcap"
-DEMO_BACKENDS: tuple[str, ...] = ("gps", "ekf", "ekf-smooth", "fg", "fg-batch")
+DEMO_BACKENDS: tuple[str, ...] = ("gps", "ekf", "ekf-tracked", "ekf-smooth", "fg", "fg-batch")
 
 
 def run_demo(out_dir: str | Path, run_path: str | Path = DEMO_RUN,
