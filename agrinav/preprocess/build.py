@@ -32,7 +32,7 @@ from agrinav.preprocess.imu import (
     yaw_rate,
 )
 from agrinav.preprocess.magnetometer import heading_block
-from agrinav.preprocess.settings import PreprocessSettings
+from agrinav.preprocess.settings import PreprocessSettings, RollPitchSource
 from agrinav.preprocess.speeds import hold_previous, radar_block, wheel_block
 from agrinav.preprocess.standstill import gyro_bias_causal, standstill_mask
 from agrinav.preprocess.tally import Tally
@@ -120,10 +120,14 @@ class HeldSpeed:
             sample strictly before), m/s.
         known: (N,) True once the source's first sample has arrived (before it the speed is
             taken as 0 and the tractor as moving).
-        moving: (N,) the source says the tractor moves (or cannot say it stands still).
-        lag_s: how late the standstill verdict on a sample is known, s (0, or for GPS its
-            delay plus a margin).
-        source: "radar", "wheel" or "gps".
+        moving: (N,) the standstill source says the tractor moves (or cannot say it stands
+            still). That source is the wheel speed when there is one (zero at rest), else
+            the radar, else GPS; it may differ from the speed's.
+        lag_s: how late the standstill verdict on a sample is known, s (the confirmation
+            time, or for GPS its delay plus a margin).
+        source: "radar", "wheel" or "gps" (of the speed).
+        confirm_s: the standstill must last this long after a sample, s (0 for GPS, whose
+            verdict already looks at the reports on both sides).
     """
 
     speed_mps: np.ndarray
@@ -131,15 +135,18 @@ class HeldSpeed:
     moving: np.ndarray
     lag_s: float
     source: str
+    confirm_s: float = 0.0
 
 
 def standstill_threshold_mps(source: str, s: PreprocessSettings,
                              receiver: ReceiverModel) -> float:
-    """Standstill speed threshold (m/s) for a speed source: the settings' for the tractor's
-    sensors; for GPS speed over ground at least three times the receiver's speed noise (it
-    never reads exactly zero)."""
+    """Standstill speed threshold (m/s) for a speed source: the settings' wheel and radar
+    thresholds; for GPS speed over ground at least three times the receiver's speed noise
+    (it never reads exactly zero)."""
     if source == "gps":
         return max(s.standstill_speed_mps, 3.0 * receiver.speed_sigma_mps)
+    if source == "radar":
+        return s.standstill_radar_mps
     return s.standstill_speed_mps
 
 
@@ -160,11 +167,20 @@ def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBloc
                      receiver: ReceiverModel) -> HeldSpeed | None:
     """The tractor's forward speed at times ``t_s`` (s): the valid radar samples (ground
     speed, no wheel slip; signed from the wheel), else the wheel speed, else the GPS speed
-    (unsigned, delayed); None with none. See :class:`HeldSpeed`."""
-    if radar is not None and np.any(radar.valid):
-        src, name = (radar.t_s[radar.valid], radar.speed_mps[radar.valid]), "radar"
-    elif wheel is not None and len(wheel):
-        src, name = (wheel.t_s, wheel.speed_mps), "wheel"
+    (unsigned, delayed); None with none. Standstill is judged from the wheel speed first
+    (exactly zero at rest), then the radar, then GPS. See :class:`HeldSpeed`."""
+    have_radar = radar is not None and bool(np.any(radar.valid))
+    have_wheel = wheel is not None and len(wheel) > 0
+    tractor: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if have_radar:
+        assert radar is not None
+        tractor["radar"] = (radar.t_s[radar.valid], radar.speed_mps[radar.valid])
+    if have_wheel:
+        assert wheel is not None
+        tractor["wheel"] = (wheel.t_s, wheel.speed_mps)
+    if tractor:
+        name = "radar" if have_radar else "wheel"
+        src = tractor[name]
     elif gps_vel is not None and len(gps_vel):
         src, name = (gps_vel.t_s, gps_vel.speed_mps), "gps"
     else:
@@ -172,13 +188,19 @@ def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBloc
     # strictly before: at equal times the IMU sample comes first (MeasurementStream.records)
     held = hold_previous(src[0], src[1], t_s, strict=True)
     known = t_s > src[0][0]
-    thr = standstill_threshold_mps(name, s, receiver)
     if name == "gps":
         assert gps_vel is not None
+        thr = standstill_threshold_mps(name, s, receiver)
         slow = gps_slow(t_s, src[0] - gps_vel.delay_s, src[1], thr)
         return HeldSpeed(held, known, ~known | ~slow,
                          gps_vel.delay_s + s.gps_standstill_margin_s, name)
-    return HeldSpeed(held, known, ~known | (np.abs(held) >= thr), 0.0, name)
+    still_name = "wheel" if have_wheel else "radar"
+    st_t, st_v = tractor[still_name]
+    st_held = held if still_name == name else hold_previous(st_t, st_v, t_s, strict=True)
+    thr = standstill_threshold_mps(still_name, s, receiver)
+    moving = (t_s <= st_t[0]) | (np.abs(st_held) >= thr)
+    confirm = max(float(s.standstill_confirm_s), 0.0)
+    return HeldSpeed(held, known, moving, confirm, name, confirm)
 
 
 def imu_design_dt_s(t_s: np.ndarray) -> float:
@@ -213,7 +235,7 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     if speed is None:
         tally.note(IMU, "no speed sensor: gyro and accelerometer bias not removed")
     else:
-        still = standstill_mask(t_s, speed.moving, s)
+        still = standstill_mask(t_s, speed.moving, s, speed.confirm_s)
         if not np.any(still):
             tally.note(IMU, "no standstill: gyro and accelerometer bias not removed")
         bias = gyro_bias_causal(t_s, w_raw, still, int(round(s.standstill_min_s / dt)),
@@ -226,6 +248,13 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     have_unit = np.zeros(t_s.shape[0], dtype=bool)
     if euler_case_rad is not None:
         have_unit = np.all(np.isfinite(euler_case_rad), axis=1)
+        if s.roll_pitch_source is RollPitchSource.FILTER and speed is not None:
+            # the filter compensates the vehicle's acceleration; the unit's angles only
+            # before the first speed sample (RollPitchSource)
+            if np.any(have_unit & speed.known):
+                tally.note(IMU, "euler_rad present: roll/pitch from the attitude filter "
+                                "(roll_pitch_source=filter)")
+            have_unit &= ~speed.known
     roll = np.zeros(t_s.shape[0])
     pitch = np.zeros(t_s.shape[0])
     if np.any(have_unit):
@@ -244,7 +273,7 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
         r_f, p_f = estimate_roll_pitch(w_t, g_t, AttitudeFilterDesign.of(dt, s))
         roll = np.where(have_unit, roll, r_f)
         pitch = np.where(have_unit, pitch, p_f)
-        if np.any(have_unit):
+        if euler_case_rad is not None and s.roll_pitch_source is RollPitchSource.UNIT:
             tally.add(IMU, "euler_rad missing: roll/pitch from the attitude filter",
                       int(np.sum(~have_unit)))
     gaps = int(np.sum(np.diff(t_s) > s.max_imu_gap_s)) if t_s.shape[0] > 1 else 0
@@ -258,7 +287,7 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
         # settling at the start would be taken for bias).
         a_bias = gyro_bias_causal(t_s, a_lvl, still, int(round(s.standstill_min_s / dt)),
                                   speed.lag_s)
-        a_lvl = a_lvl - np.where(have_unit[:, None], a_bias, 0.0)
+        a_lvl = a_lvl - np.where((have_unit & speed.known)[:, None], a_bias, 0.0)
     return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_raw,
                     roll_rad=roll, pitch_rad=pitch,
                     accel_level_mps2=a_lvl,

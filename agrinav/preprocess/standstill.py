@@ -1,8 +1,11 @@
 """Gyro bias from standstill (the paper found the MT9's gyros biased and prefiltered them).
 
 While the tractor stands still its true angular rate is zero, so the gyro's mean is its
-bias. Standstill is judged from the forward speed: below ``standstill_speed_mps``,
-starting ``standstill_trim_s`` after the last moving sample (the vehicle settles). The bias
+bias. Standstill is judged from the wheel-based speed (it reads zero at rest), else the
+radar (which reads its noise at rest: a higher threshold), else GPS: below the threshold,
+starting ``standstill_trim_s`` after the last moving sample (the vehicle settles) and
+ending ``standstill_confirm_s`` before the next one (a held speed reports the start of
+motion late; those samples would carry the start's acceleration into the means). The bias
 at each sample is the mean gyro over all standstill samples so far (a constant bias per
 run), used once ``standstill_min_s`` of them are in; before that it is zero.
 
@@ -26,12 +29,17 @@ import numpy as np
 from agrinav.preprocess.settings import PreprocessSettings
 
 
-def standstill_mask(t_s: np.ndarray, moving: np.ndarray, s: PreprocessSettings
-                    ) -> np.ndarray:
-    """True at samples (times s) judged still: not ``moving`` and at least
-    ``standstill_trim_s`` after the last moving sample."""
+def standstill_mask(t_s: np.ndarray, moving: np.ndarray, s: PreprocessSettings,
+                    confirm_s: float = 0.0) -> np.ndarray:
+    """True at samples (times s) judged still: not ``moving``, at least
+    ``standstill_trim_s`` after the last moving sample and more than ``confirm_s`` (s)
+    before the next one (the verdict on a sample is known ``confirm_s`` after it)."""
     last_moving = np.maximum.accumulate(np.where(moving, t_s, -np.inf))
-    return ~moving & (t_s - last_moving >= s.standstill_trim_s)
+    still = ~moving & (t_s - last_moving >= s.standstill_trim_s)
+    if confirm_s > 0.0:
+        next_moving = np.minimum.accumulate(np.where(moving, t_s, np.inf)[::-1])[::-1]
+        still &= next_moving - t_s > confirm_s
+    return still
 
 
 def gyro_bias_causal(t_s: np.ndarray, gyro_radps: np.ndarray, still: np.ndarray,

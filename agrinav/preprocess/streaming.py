@@ -45,7 +45,7 @@ from agrinav.preprocess.imu import (
     mounting_rpy,
 )
 from agrinav.preprocess.magnetometer import MAG
-from agrinav.preprocess.settings import PreprocessSettings
+from agrinav.preprocess.settings import PreprocessSettings, RollPitchSource
 from agrinav.preprocess.speeds import RADAR
 from agrinav.preprocess.tally import Tally
 from agrinav.stream import (
@@ -82,7 +82,8 @@ class _ImuFilters:
         self.still_sum = [0.0, 0.0, 0.0]
         self.bias = [0.0, 0.0, 0.0]
         self.accel_sum = [0.0, 0.0, 0.0]  # level acceleration over the still samples
-        # (t, gyro, level acceleration once computed) awaiting the GPS standstill verdict
+        # [t, gyro, level acceleration once computed, moving (None: GPS, judged later),
+        # not confirmed] awaiting the standstill verdict
         self.pending: deque[list[Any]] = deque()
 
 
@@ -248,14 +249,20 @@ class StreamingPreprocessor:
             self._radar_ok = signed
         return [SpeedRecord(t_s, signed, not bad, SpeedSource.RADAR)]
 
-    def _speed_now(self) -> tuple[float, float, str] | None:
-        """The held forward speed (m/s), its standstill threshold (m/s) and source, in the
-        batch path's order of preference (build.forward_speed_at), or None before any."""
-        for v, src in ((self._radar_ok, "radar"), (self._wheel, "wheel"),
+    def _speed_now(self) -> tuple[float, float, float, str] | None:
+        """The held forward speed (m/s), and the standstill source's held speed (m/s), its
+        threshold (m/s) and name, in the batch path's orders of preference
+        (build.forward_speed_at: speed radar, wheel, GPS; standstill wheel, radar, GPS), or
+        None before any."""
+        v = next((x for x in (self._radar_ok, self._wheel, self._gps_speed) if x is not None),
+                 None)
+        if v is None:
+            return None
+        for u, src in ((self._wheel, "wheel"), (self._radar_ok, "radar"),
                        (self._gps_speed, "gps")):
-            if v is not None:
-                return v, standstill_threshold_mps(src, self.s, self.receiver), src
-        return None
+            if u is not None:
+                return v, u, standstill_threshold_mps(src, self.s, self.receiver), src
+        raise AssertionError("unreachable: a speed implies a standstill source")
 
     def _gps_slow(self, t_s: float, threshold_mps: float) -> bool:
         """build.gps_slow for one time: the reports on both sides of ``t_s`` on the
@@ -271,18 +278,53 @@ class StreamingPreprocessor:
 
     @staticmethod
     def _still_step(st: _ImuFilters, t_s: float, w_raw: list[float], moving: bool,
-                    trim_s: float) -> bool:
+                    trim_s: float, confirmed: bool) -> bool:
         """standstill.standstill_mask and the running sums of gyro_bias_causal, one
-        sample in time order; True when the sample joined the standstill sums (the
-        caller adds its level acceleration to ``accel_sum``)."""
+        sample in time order (``confirmed``: no moving sample within the confirmation time
+        after it); True when the sample joined the standstill sums (the caller adds its
+        level acceleration to ``accel_sum``)."""
         if moving:
             st.last_moving_t = t_s
-        elif t_s - st.last_moving_t >= trim_s:
+        elif confirmed and t_s - st.last_moving_t >= trim_s:
             st.n_still += 1
             for i in range(3):
                 st.still_sum[i] += w_raw[i]
             return True
         return False
+
+    def _standstill(self, st: _ImuFilters, t_s: float, w_raw: list[float],
+                    held: tuple[float, float, float, str] | None) -> list[Any] | None:
+        """Queue one sample for its standstill verdict and judge the queued samples whose
+        verdict is due (build.imu_block: the lag of HeldSpeed); returns the current
+        sample's queue entry [t, gyro, level acceleration, moving, unconfirmed] when it
+        joined the sums before its level acceleration is known (lag 0), else None."""
+        s = self.s
+        gps = held is not None and held[3] == "gps"
+        moving: bool | None = None if gps else (held is None or abs(held[1]) >= held[2])
+        entry: list[Any] = [t_s, w_raw, None, moving, bool(moving)]
+        if moving:
+            # samples up to standstill_confirm_s before a moving one are not still
+            confirm = max(float(s.standstill_confirm_s), 0.0)
+            for e in reversed(st.pending):
+                if e[4] or t_s - e[0] > confirm:
+                    break
+                e[4] = True
+        st.pending.append(entry)
+        lag = (self.delay_s + s.gps_standstill_margin_s if gps
+               else max(float(s.standstill_confirm_s), 0.0))
+        current = None
+        while st.pending and st.pending[0][0] <= t_s - lag:
+            tk, wk, ak, mk, bad = st.pending.popleft()
+            if mk is None:  # GPS reports late: judged once the reports around it are in
+                assert held is not None
+                mk = not self._gps_slow(tk, held[2])
+            if self._still_step(st, tk, wk, mk, s.standstill_trim_s, not bad):
+                if ak is None:
+                    current = entry
+                else:
+                    for i in range(3):
+                        st.accel_sum[i] += ak[i]
+        return current
 
     # ------------------------------------------------------------------ IMU
 
@@ -316,23 +358,7 @@ class StreamingPreprocessor:
         w_raw = [m[i][0] * g_c[0] + m[i][1] * g_c[1] + m[i][2] * g_c[2] for i in range(3)]
         v_held = None if held is None else held[0]
         # standstill gyro and accelerometer bias (standstill.py)
-        still_now = False
-        entry: list[Any] | None = None
-        if held is None:
-            st.last_moving_t = t_s  # no speed yet: cannot say it stands still
-        elif held[2] != "gps":
-            still_now = self._still_step(st, t_s, w_raw, abs(held[0]) >= held[1],
-                                         s.standstill_trim_s)
-        else:  # GPS reports late: judge samples once the reports around them are in
-            entry = [t_s, w_raw, None]
-            st.pending.append(entry)
-            lag = self.delay_s + s.gps_standstill_margin_s
-            while st.pending and st.pending[0][0] <= t_s - lag:
-                tk, wk, ak = st.pending.popleft()
-                if (self._still_step(st, tk, wk, not self._gps_slow(tk, held[1]),
-                                     s.standstill_trim_s) and ak is not None):
-                    for i in range(3):
-                        st.accel_sum[i] += ak[i]
+        current = self._standstill(st, t_s, w_raw, held)
         if st.n_still >= st.min_still:
             st.bias = [v / st.n_still for v in st.still_sum]
         w_t = [w_raw[i] - st.bias[i] for i in range(3)]
@@ -361,7 +387,9 @@ class StreamingPreprocessor:
         roll, pitch = ref[0] + rat[0], ref[1] + rat[1]
         e = f.get("euler_rad")
         unit = False
-        if e is not None:
+        use_unit = e is not None and (self.s.roll_pitch_source is RollPitchSource.UNIT
+                                      or held is None)  # RollPitchSource's rule
+        if use_unit:
             e = [float(x) for x in np.asarray(e, dtype=float).reshape(-1)]
             if len(e) == 3 and all(math.isfinite(x) for x in e):
                 unit = True
@@ -375,9 +403,8 @@ class StreamingPreprocessor:
         y = cr * f_o[1] - sr * f_o[2]
         z = sr * f_o[1] + cr * f_o[2]
         a_raw = [cp * f_o[0] + sp * z, y, -sp * f_o[0] + cp * z - s.gravity_mps2]
-        if entry is not None:
-            entry[2] = a_raw
-        if still_now:
+        st.pending[-1][2] = a_raw
+        if current is not None:
             for i in range(3):
                 st.accel_sum[i] += a_raw[i]
         if unit and held is not None and st.n_still >= st.min_still:  # as build.imu_block

@@ -13,6 +13,7 @@ from agrinav.runformat import Columns, ReadReport, Run
 sim_run = pytest.importorskip("agrinav.sim.run")
 
 from agrinav.preprocess import build_stream  # noqa: E402
+from agrinav.preprocess.settings import PreprocessSettings, RollPitchSource  # noqa: E402
 
 
 def _run(sim, drop_euler: bool = False) -> Run:
@@ -69,12 +70,38 @@ def test_attitude_filter_tracks_truth_while_driving(sim, stream_own, truth):
             > 3 * np.std(np.rad2deg(imu.roll_rad - e[:, 0])[mv]))
 
 
-def test_unit_euler_used_when_present(sim, truth):
+def test_unit_euler_used_when_asked(sim, truth):
     tr, _ = truth
-    s = build_stream(_run(sim), crs=sim.crs, receiver=sim.receiver)
+    unit = PreprocessSettings(roll_pitch_source=RollPitchSource.UNIT)
+    s = build_stream(_run(sim), crs=sim.crs, receiver=sim.receiver, settings=unit)
     err = np.rad2deg(s.imu.roll_rad - tr["euler_rad"][:, 0])[_moving(sim, truth)]
     assert np.sqrt(np.mean(err**2)) < 0.8  # the unit's own filter (lag, tilt leakage)
     assert not any("attitude filter" in r for (_, r) in s.report.counts)
+
+
+def test_own_filter_beats_the_units_lateral_tilt_by_default(sim, stream_own, truth):
+    """The unit's roll leans into turns (no speed input); by default the front end's
+    acceleration-compensated filter is used even when euler_rad is present."""
+    tr, _ = truth
+    e = tr["euler_rad"]
+    lvl = np.einsum("nij,nj->ni", rot_z(-e[:, 2]), tr["acc_enu_mps2"])
+    mv = _moving(sim, truth)
+    unit = build_stream(_run(sim), crs=sim.crs, receiver=sim.receiver,
+                        settings=PreprocessSettings(roll_pitch_source=RollPitchSource.UNIT))
+    default = build_stream(_run(sim), crs=sim.crs, receiver=sim.receiver)
+    # the same filter once a speed sample is in (before it: the unit's angles)
+    np.testing.assert_allclose(default.imu.roll_rad[1:], stream_own.imu.roll_rad[1:], atol=1e-9)
+    turning = mv & (np.abs(lvl[:, 1]) > 0.5)
+    assert turning.sum() > 2000
+
+    def lateral_rms(st):
+        return float(np.sqrt(np.mean((st.imu.accel_level_mps2[turning, 1]
+                                      - lvl[turning, 1]) ** 2)))
+
+    print(f"lateral level-acceleration RMS in turns: unit {lateral_rms(unit):.3f}, "
+          f"default {lateral_rms(default):.3f} m/s^2")
+    assert lateral_rms(default) < 0.8 * lateral_rms(unit)
+    assert any("roll_pitch_source=filter" in r for (_, r) in default.report.counts)
 
 
 def test_accel_level_against_truth(sim, stream_own, truth):
