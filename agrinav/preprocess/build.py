@@ -241,8 +241,13 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
         bias = gyro_bias_causal(t_s, w_raw, still, int(round(s.standstill_min_s / dt)),
                                 speed.lag_s)
     w_t = w_raw - bias
-    w_s = lowpass1(s.gyro_tau_s, dt).run(w_t)  # light smoothing before differentiating
-    w_dot = backward_difference(t_s, w_s)
+    # light smoothing before differentiating; the raw rates are smoothed and differentiated
+    # (the bias is constant, so its derivative is zero): the bias estimate switching on
+    # at a standstill is a step that would put a spike of angular acceleration into the
+    # lever-arm terms (2.6 m up on a cab roof) and so into the standstill accelerometer mean
+    w_sr = lowpass1(s.gyro_tau_s, dt).run(w_raw)
+    w_s = w_sr - bias
+    w_dot = backward_difference(t_s, w_sr)
     f_o = specific_force_at_origin(f_t, w_s, w_dot, vehicle.imu_lever_arm_m)
 
     have_unit = np.zeros(t_s.shape[0], dtype=bool)

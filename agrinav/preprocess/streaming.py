@@ -362,16 +362,17 @@ class StreamingPreprocessor:
         if st.n_still >= st.min_still:
             st.bias = [v / st.n_still for v in st.still_sum]
         w_t = [w_raw[i] - st.bias[i] for i in range(3)]
-        w_s = st.gyro.step(w_t)
+        w_sr = st.gyro.step(w_raw)  # raw rates smoothed and differentiated (build.imu_block)
+        w_s = [w_sr[i] - st.bias[i] for i in range(3)]
         v = st.speed.step([0.0 if v_held is None else v_held])[0]
         if st.t_prev is None:
             w_dot = [0.0, 0.0, 0.0]
             v_dot = 0.0
         else:
             dt = t_s - st.t_prev
-            w_dot = [(w_s[i] - st.w_prev[i]) / dt for i in range(3)]
+            w_dot = [(w_sr[i] - st.w_prev[i]) / dt for i in range(3)]
             v_dot = (v - st.v_prev) / dt
-        st.t_prev, st.w_prev, st.v_prev = t_s, w_s, v
+        st.t_prev, st.w_prev, st.v_prev = t_s, w_sr, v
         r = self._lever
         lev = _add(_cross(w_dot, r), _cross(w_s, _cross(w_s, r)))  # eq. (10) terms
         f_o = [f_t[i] - lev[i] for i in range(3)]

@@ -7,6 +7,7 @@ import pytest
 
 from agrinav.config import Calibration, MagCalibration
 from agrinav.preprocess import StreamingPreprocessor, build_stream
+from agrinav.preprocess.settings import PreprocessSettings, RollPitchSource
 from agrinav.runformat import Columns, ReadReport, Run, iter_columns
 from agrinav.stream import (
     GpsPositionRecord,
@@ -25,8 +26,10 @@ SENSOR_TOPICS = ("/imu", "/gps/fix", "/gps/velocity", "/vehicle/wheel_speed",
 CAL = Calibration(magnetometer=MagCalibration(course_delay_s=1.2))
 
 
-@pytest.fixture(scope="module")
-def pair():
+@pytest.fixture(scope="module", params=[RollPitchSource.FILTER, RollPitchSource.UNIT],
+                ids=["own-filter", "unit-euler"])
+def pair(request):
+    settings = PreprocessSettings(roll_pitch_source=request.param)
     sim = sim_run.simulate("parallel-ii", 40.0, seed=5)
     topics = {k: v for k, v in sim.topics.items() if k in SENSOR_TOPICS}
     imu = topics["/imu"]
@@ -35,9 +38,9 @@ def pair():
     e[len(e) // 2:] = np.nan
     topics["/imu"] = Columns(imu.topic, imu.t_ns, dict(imu.data, euler_rad=e))
     run = Run("sim.mcap", sim.vehicle, topics, {}, ReadReport())
-    batch = build_stream(run, calibration=CAL, receiver=sim.receiver)
+    batch = build_stream(run, calibration=CAL, receiver=sim.receiver, settings=settings)
     sp = StreamingPreprocessor(sim.vehicle, sim.receiver, None, batch.t0_ns, calibration=CAL,
-                               imu_rate_hz=100.0)
+                               settings=settings, imu_rate_hz=100.0)
     out = []
     for m in iter_columns(topics):
         out.extend(sp.push(m.topic, m.t_ns, m.fields))
