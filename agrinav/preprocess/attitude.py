@@ -19,6 +19,7 @@ the gyro above it, and a constant gyro bias leaves no steady-state angle error.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -64,9 +65,16 @@ class AttitudeFilterDesign:
 
     @staticmethod
     def of(dt_s: float, s: PreprocessSettings) -> AttitudeFilterDesign:
-        ref, rate = complementary2(s.attitude_omega_radps, s.attitude_zeta, dt_s)
-        return AttitudeFilterDesign(lowpass1(s.attitude_prefilter_tau_s, dt_s), ref, rate,
-                                    float(dt_s))
+        return _design(float(dt_s), s.attitude_omega_radps, s.attitude_zeta,
+                       s.attitude_prefilter_tau_s)
+
+
+@lru_cache(maxsize=16)
+def _design(dt_s: float, omega_radps: float, zeta: float, prefilter_tau_s: float
+            ) -> AttitudeFilterDesign:
+    """The filter design (cached: scipy's bilinear transform costs milliseconds per run)."""
+    ref, rate = complementary2(omega_radps, zeta, dt_s)
+    return AttitudeFilterDesign(lowpass1(prefilter_tau_s, dt_s), ref, rate, dt_s)
 
 
 def estimate_roll_pitch(omega_radps: np.ndarray, g_tractor: np.ndarray,

@@ -263,8 +263,10 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     roll = np.zeros(t_s.shape[0])
     pitch = np.zeros(t_s.shape[0])
     if np.any(have_unit):
-        e = np.where(have_unit[:, None], euler_case_rad, 0.0)
-        roll, pitch = tractor_roll_pitch_from_unit(e, mount_rpy_rad)
+        # only the rows that use it (with the filter's rule, a few before the first speed)
+        rows = np.flatnonzero(have_unit)
+        roll[rows], pitch[rows] = tractor_roll_pitch_from_unit(
+            np.asarray(euler_case_rad, dtype=float)[rows], mount_rpy_rad)
     if not np.all(have_unit):
         if speed is None:
             tally.note(IMU, "no speed sensor: attitude filter without acceleration "
@@ -284,7 +286,7 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     gaps = int(np.sum(np.diff(t_s) > s.max_imu_gap_s)) if t_s.shape[0] > 1 else 0
     tally.add(IMU, f"gaps longer than {s.max_imu_gap_s:g} s", gaps)
     a_lvl = accel_level(f_o, roll, pitch, s.gravity_mps2)
-    if still is not None and np.any(have_unit):
+    if still is not None and np.any(have_unit & speed.known):
         # standing still the level acceleration is zero: its mean is the accelerometer
         # bias (plus the gravity leak of a roll/pitch offset), per run, as for the gyro.
         # Only where the unit's own roll/pitch are used: the attitude filter levels on the
