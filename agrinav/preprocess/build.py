@@ -120,9 +120,9 @@ class HeldSpeed:
             sample strictly before), m/s.
         known: (N,) True once the source's first sample has arrived (before it the speed is
             taken as 0 and the tractor as moving).
-        moving: (N,) the standstill source says the tractor moves (or cannot say it stands
-            still). That source is the wheel speed when there is one (zero at rest), else
-            the radar, else GPS; it may differ from the speed's.
+        moving: (N,) the standstill sources say the tractor moves (or cannot say it stands
+            still): the wheel speed or the valid radar at or above its threshold (each
+            counts once it has reported), or without either, GPS.
         lag_s: how late the standstill verdict on a sample is known, s (the confirmation
             time, or for GPS its delay plus a margin).
         source: "radar", "wheel" or "gps" (of the speed).
@@ -167,8 +167,9 @@ def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBloc
                      receiver: ReceiverModel) -> HeldSpeed | None:
     """The tractor's forward speed at times ``t_s`` (s): the valid radar samples (ground
     speed, no wheel slip; signed from the wheel), else the wheel speed, else the GPS speed
-    (unsigned, delayed); None with none. Standstill is judged from the wheel speed first
-    (exactly zero at rest), then the radar, then GPS. See :class:`HeldSpeed`."""
+    (unsigned, delayed); None with none. Standstill is judged from the tractor's sensors,
+    each below its threshold (the wheel speed is exactly zero at rest, the radar reads its
+    noise), else from GPS. See :class:`HeldSpeed`."""
     have_radar = radar is not None and bool(np.any(radar.valid))
     have_wheel = wheel is not None and len(wheel) > 0
     tractor: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -194,11 +195,11 @@ def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBloc
         slow = gps_slow(t_s, src[0] - gps_vel.delay_s, src[1], thr)
         return HeldSpeed(held, known, ~known | ~slow,
                          gps_vel.delay_s + s.gps_standstill_margin_s, name)
-    still_name = "wheel" if have_wheel else "radar"
-    st_t, st_v = tractor[still_name]
-    st_held = held if still_name == name else hold_previous(st_t, st_v, t_s, strict=True)
-    thr = standstill_threshold_mps(still_name, s, receiver)
-    moving = (t_s <= st_t[0]) | (np.abs(st_held) >= thr)
+    moving = np.zeros(t_s.shape[0], dtype=bool)
+    for still_name, (st_t, st_v) in tractor.items():  # still only when both say so
+        st_held = held if still_name == name else hold_previous(st_t, st_v, t_s, strict=True)
+        thr = standstill_threshold_mps(still_name, s, receiver)
+        moving |= (t_s <= st_t[0]) | (np.abs(st_held) >= thr)
     confirm = max(float(s.standstill_confirm_s), 0.0)
     return HeldSpeed(held, known, moving, confirm, name, confirm)
 

@@ -130,7 +130,8 @@ class StreamingPreprocessor:
         self._gps_speed: float | None = None
         self._gps_eff: deque[tuple[float, float]] = deque(maxlen=64)
         self._imu: _ImuFilters | None = None
-        self._imu_pending: tuple[float, Mapping[str, Any], float | None] | None = None
+        self._imu_pending: tuple[float, Mapping[str, Any],
+                                 tuple[float, bool | None, float] | None] | None = None
         self._imu_dt = None if imu_rate_hz is None else 1.0 / float(imu_rate_hz)
         self._mag_norm: IirBank | None = None
 
@@ -249,20 +250,21 @@ class StreamingPreprocessor:
             self._radar_ok = signed
         return [SpeedRecord(t_s, signed, not bad, SpeedSource.RADAR)]
 
-    def _speed_now(self) -> tuple[float, float, float, str] | None:
-        """The held forward speed (m/s), and the standstill source's held speed (m/s), its
-        threshold (m/s) and name, in the batch path's orders of preference
-        (build.forward_speed_at: speed radar, wheel, GPS; standstill wheel, radar, GPS), or
-        None before any."""
+    def _speed_now(self) -> tuple[float, bool | None, float] | None:
+        """The held forward speed (m/s, the batch path's preference: radar, wheel, GPS), the
+        standstill verdict of the tractor's sensors (build.forward_speed_at: moving when the
+        wheel or the valid radar is at or above its threshold; None when GPS has to judge)
+        and the GPS threshold (m/s), or None before any speed."""
         v = next((x for x in (self._radar_ok, self._wheel, self._gps_speed) if x is not None),
                  None)
         if v is None:
             return None
-        for u, src in ((self._wheel, "wheel"), (self._radar_ok, "radar"),
-                       (self._gps_speed, "gps")):
-            if u is not None:
-                return v, u, standstill_threshold_mps(src, self.s, self.receiver), src
-        raise AssertionError("unreachable: a speed implies a standstill source")
+        if self._wheel is None and self._radar_ok is None:
+            return v, None, standstill_threshold_mps("gps", self.s, self.receiver)
+        moving = any(u is not None and abs(u) >= standstill_threshold_mps(src, self.s,
+                                                                          self.receiver)
+                     for u, src in ((self._wheel, "wheel"), (self._radar_ok, "radar")))
+        return v, moving, 0.0
 
     def _gps_slow(self, t_s: float, threshold_mps: float) -> bool:
         """build.gps_slow for one time: the reports on both sides of ``t_s`` on the
@@ -293,14 +295,14 @@ class StreamingPreprocessor:
         return False
 
     def _standstill(self, st: _ImuFilters, t_s: float, w_raw: list[float],
-                    held: tuple[float, float, float, str] | None) -> list[Any] | None:
+                    held: tuple[float, bool | None, float] | None) -> list[Any] | None:
         """Queue one sample for its standstill verdict and judge the queued samples whose
         verdict is due (build.imu_block: the lag of HeldSpeed); returns the current
         sample's queue entry [t, gyro, level acceleration, moving, unconfirmed] when it
         joined the sums before its level acceleration is known (lag 0), else None."""
         s = self.s
-        gps = held is not None and held[3] == "gps"
-        moving: bool | None = None if gps else (held is None or abs(held[1]) >= held[2])
+        gps = held is not None and held[1] is None
+        moving: bool | None = True if held is None else held[1]
         entry: list[Any] = [t_s, w_raw, None, moving, bool(moving)]
         if moving:
             # samples up to standstill_confirm_s before a moving one are not still
@@ -345,7 +347,7 @@ class StreamingPreprocessor:
         return self._imu_sample(t_s, f, self._speed_now())
 
     def _imu_sample(self, t_s: float, f: Mapping[str, Any],
-                    held: tuple[float, float, str] | None) -> list[Measurement]:
+                    held: tuple[float, bool | None, float] | None) -> list[Measurement]:
         """One IMU sample: the batch path's math (build.imu_block, standstill.py,
         attitude.py, imu.py) written out in floats, one sample at a time."""
         st = self._imu

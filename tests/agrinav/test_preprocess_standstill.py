@@ -84,3 +84,15 @@ def test_start_of_motion_stays_out_of_the_accelerometer_bias():
     mean = err.mean(axis=0)
     print(f"level acceleration mean error while driving {mean} m/s^2")
     assert np.all(np.abs(mean) < 0.006)  # 4 s of 0.08 m/s^2 noise: sd 0.004
+
+
+def test_radar_vetoes_a_wheel_speed_reading_zero():
+    """Coasting with the clutch pressed, a transmission-based wheel speed reads zero: the
+    radar still sees the motion, so no sample after the stop is taken as standstill."""
+    s = PreprocessSettings()
+    t, a, accel, gyro, wheel, radar = _drive()
+    coasting = wheel_block(wheel.t_s, np.zeros(len(wheel)))
+    held = _speeds((t, a, accel, gyro, coasting, radar), s)
+    still = standstill_mask(t, held.moving, s, held.confirm_s)
+    assert np.sum(still & (t < STOP_S)) > 300  # the real stop is still found
+    assert not np.any(still & (t >= STOP_S))
