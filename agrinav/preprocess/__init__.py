@@ -10,7 +10,7 @@ causal IIR filters both paths share in ``iir.py``; the tuning constants in ``set
 """
 
 from agrinav.preprocess.build import build_stream
-from agrinav.preprocess.settings import PreprocessSettings
+from agrinav.preprocess.settings import PreprocessSettings, RollPitchSource
 from agrinav.preprocess.streaming import StreamingPreprocessor
 
-__all__ = ["PreprocessSettings", "StreamingPreprocessor", "build_stream"]
+__all__ = ["PreprocessSettings", "RollPitchSource", "StreamingPreprocessor", "build_stream"]

@@ -15,11 +15,14 @@ still only when the reports on both sides of it (on the delay-corrected time axi
 below it, and a sample joins the bias only ``delay_s + gps_standstill_margin_s`` after its
 time, when those reports are in. Causal, so the streaming path computes the same numbers.
 
-The accelerometer is treated the same way, in the level heading frame: standing still, the
+Where the unit's own roll/pitch are used (:class:`.settings.RollPitchSource`), the
+accelerometer is treated the same way, in the level heading frame: standing still, the
 level kinematic acceleration (gravity removed, eq. 10) is zero, so its mean over the
 standstill samples is the accelerometer bias (with the gravity leak of any roll/pitch
-offset) and is subtracted from ``accel_level_mps2``. Unremoved, a few hundredths of m/s^2
-sideways turn the speed sensors' lateral constraint into a heading offset of degrees.
+offset) and is subtracted from ``accel_level_mps2``: unremoved, a few hundredths of m/s^2
+sideways turn the speed sensors' lateral constraint into a heading offset of degrees. (The
+front end's attitude filter levels on the accelerometer itself: a constant bias is absorbed
+in its tilt.)
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ stepped; speeds are held causally in both, and are 0 for the acceleration compen
 before the first speed message, when no standstill is judged either), so for the same
 messages the output agrees with ``build_stream`` except:
 
-- the source of that speed is chosen as messages arrive (valid radar once one has been
-  seen, else wheel, else GPS), where batch chooses once for the whole run;
+- the source of that speed, and the sensors that judge standstill, are chosen as messages
+  arrive (valid radar once one has been seen, else wheel, else GPS; standstill from the
+  wheel and radar that have reported, else GPS), where batch chooses once for the whole run;
 - the IMU filters are designed for ``imu_rate_hz`` when given, else for the first IMU
   interval (batch: the median interval); the first IMU sample is then returned together
   with the second;
