@@ -287,15 +287,20 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     gaps = int(np.sum(np.diff(t_s) > s.max_imu_gap_s)) if t_s.shape[0] > 1 else 0
     tally.add(IMU, f"gaps longer than {s.max_imu_gap_s:g} s", gaps)
     a_lvl = accel_level(f_o, roll, pitch, s.gravity_mps2)
-    if still is not None and np.any(have_unit & speed.known):
+    if still is not None and np.any(speed.known):
         # standing still the level acceleration is zero: its mean is the accelerometer
         # bias (plus the gravity leak of a roll/pitch offset), per run, as for the gyro.
-        # Only where the unit's own roll/pitch are used: the attitude filter levels on the
-        # accelerometer, so there a constant bias is already absorbed in its tilt (and its
-        # settling at the start would be taken for bias).
-        a_bias = gyro_bias_causal(t_s, a_lvl, still, int(round(s.standstill_min_s / dt)),
-                                  speed.lag_s)
-        a_lvl = a_lvl - np.where((have_unit & speed.known)[:, None], a_bias, 0.0)
+        # Horizontally only where the unit's own roll/pitch are used: the attitude filter
+        # levels on the accelerometer, so there a constant bias is already absorbed in its
+        # tilt (and its settling at the start would be taken for bias); the vertical part
+        # it cannot absorb is removed everywhere.
+        unit_rows = have_unit & speed.known
+        cols = slice(0, 3) if np.any(unit_rows) else slice(2, 3)
+        a_bias = np.zeros_like(a_lvl)
+        a_bias[:, cols] = gyro_bias_causal(t_s, a_lvl[:, cols], still,
+                                           int(round(s.standstill_min_s / dt)), speed.lag_s)
+        a_bias[~unit_rows, :2] = 0.0
+        a_lvl = a_lvl - np.where(speed.known[:, None], a_bias, 0.0)
     return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_raw,
                     roll_rad=roll, pitch_rad=pitch,
                     accel_level_mps2=a_lvl,

@@ -411,8 +411,11 @@ class StreamingPreprocessor:
         if current is not None:
             for i in range(3):
                 st.accel_sum[i] += a_raw[i]
-        if unit and held is not None and st.n_still >= st.min_still:  # as build.imu_block
-            a_raw = [a_raw[i] - st.accel_sum[i] / st.n_still for i in range(3)]
+        if held is not None and st.n_still >= st.min_still:  # as build.imu_block
+            # horizontally only with the unit's angles (the filter's tilt absorbs it)
+            a_raw = list(a_raw)  # the queued entry keeps the uncorrected value
+            for i in (range(3) if unit else (2,)):
+                a_raw[i] -= st.accel_sum[i] / st.n_still
         a_lvl = np.array(a_raw)
         out: list[Measurement] = [ImuRecord(t_s, np.array(f_t), np.array(w_raw), roll, pitch,
                                             a_lvl, (sr * w_t[1] + cr * w_t[2]) / cp)]

@@ -24,14 +24,14 @@ ACCEL_BIAS = np.array([0.04, -0.03, 0.02])  # m/s^2
 
 def _drive(duration_s: float = 30.0, seed: int = 4):
     """A level, straight drive: still until STOP_S, then ACCEL_MPS2 up to 8 m/s. IMU at
-    100 Hz (case = tractor axes), wheel and radar at 10 Hz off the IMU phase, the radar
-    reading |v + noise| (3 cm/s), as the simulator's."""
+    100 Hz (case = tractor axes, accelerometer noise 0.03 m/s^2), wheel and radar at 10 Hz
+    off the IMU phase, the radar reading |v + noise| (3 cm/s), as the simulator's."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, 0.01)
     a = np.where((t >= STOP_S) & (t < STOP_S + 8.0 / ACCEL_MPS2), ACCEL_MPS2, 0.0)
     v = np.clip((t - STOP_S) * ACCEL_MPS2, 0.0, 8.0)
     accel = np.column_stack([a, np.zeros_like(t), np.full_like(t, G)]) + ACCEL_BIAS
-    accel += 0.08 * rng.standard_normal(accel.shape)
+    accel += 0.03 * rng.standard_normal(accel.shape)
     gyro = GYRO_BIAS + 0.01 * rng.standard_normal((t.size, 3))
     tw = np.arange(0.004, duration_s, 0.1)
     tr = np.arange(0.007, duration_s, 0.1)
@@ -83,7 +83,7 @@ def test_start_of_motion_stays_out_of_the_accelerometer_bias():
     err = imu.accel_level_mps2[driving, :2] - np.column_stack([a, 0 * a])[driving]
     mean = err.mean(axis=0)
     print(f"level acceleration mean error while driving {mean} m/s^2")
-    assert np.all(np.abs(mean) < 0.006)  # 4 s of 0.08 m/s^2 noise: sd 0.004
+    assert np.all(np.abs(mean) < 0.005)  # 4 s of 0.03 m/s^2 noise: sd 0.0015
 
 
 def test_radar_vetoes_a_wheel_speed_reading_zero():
@@ -96,3 +96,20 @@ def test_radar_vetoes_a_wheel_speed_reading_zero():
     still = standstill_mask(t, held.moving, s, held.confirm_s)
     assert np.sum(still & (t < STOP_S)) > 300  # the real stop is still found
     assert not np.any(still & (t >= STOP_S))
+
+
+def test_own_filter_keeps_no_vertical_accelerometer_bias():
+    """The attitude filter's tilt absorbs a horizontal accelerometer bias but not the
+    vertical one (road seed 4001: -0.107 m/s^2 left on the vertical): the standstill mean
+    removes it."""
+    s = PreprocessSettings()
+    drive = _drive()
+    t, a, accel, gyro, _, _ = drive
+    held = _speeds(drive, s)
+    euler = np.zeros((t.size, 3))  # present but not used by default (RollPitchSource)
+    imu = imu_block(t, accel, gyro, euler, np.zeros(3), VehicleConfig(), held, s, Tally())
+    cruising = t > STOP_S + 8.0 / ACCEL_MPS2 + 5.0  # the tilt settled after the speed-up
+    err = imu.accel_level_mps2[cruising] - np.column_stack([a, 0 * a, 0 * a])[cruising]
+    mean = err.mean(axis=0)
+    print(f"level acceleration mean error cruising (own filter) {mean} m/s^2")
+    assert abs(mean[2]) < 0.006  # the bias is 0.02
