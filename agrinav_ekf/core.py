@@ -26,9 +26,11 @@ from agrinav_ekf.model import (
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    joseph_gain_block,
-    joseph_update_block,
-    nis3_plus,
+    inv3_sym,
+    joseph_apply,
+    joseph_update_rows,
+    nis3_sym,
+    weight3_sym,
 )
 
 _C0 = SPEED_COLS.start
@@ -212,6 +214,7 @@ class EkfCore:
                                      config.colored_exact_phi)
         c = config
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
+        self._r_vel_diag = [c.r_gps_vel_mps**2] * 2
         self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
         # wheel slip: running radar/wheel ratio (None until a pair has been seen)
         self.wheel_scale: float | None = None
@@ -268,16 +271,17 @@ class EkfCore:
         return f, q
 
     # ---------------------------------------------------------------- updates
-    def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
+    def _apply(self, kind: str, resid: list[float], h: np.ndarray, r_diag: list[float],
                gate: float, c0: int = 0) -> bool:
-        """Gate and update (:func:`joseph_update_block`); ``h`` (m, w) holds the Jacobian's
-        columns ``c0 : c0 + w`` (zero elsewhere), ``r`` (m, m) the noise."""
-        res = joseph_update_block(self.x, self.p, resid, h, c0, r, gate)
-        if not res.accepted:
-            self.counts.bump("rejected", kind)
+        """Gate and update (:func:`joseph_update_rows`); ``resid`` m floats, ``h`` (m, w) the
+        Jacobian's columns ``c0 : c0 + w`` (zero elsewhere), ``r_diag`` the m noise
+        variances (diagonal R)."""
+        x, p, _ = joseph_update_rows(self.x, self.p, resid, h, c0, r_diag, gate)
+        t = self.counts.rejected if x is None else self.counts.accepted
+        t[kind] = t.get(kind, 0) + 1
+        if x is None:
             return False
-        self.x, self.p = res.x, res.p
-        self.counts.bump("accepted", kind)
+        self.x, self.p = x, p
         self._after_update()
         return True
 
@@ -295,17 +299,19 @@ class EkfCore:
         grow = 1.0 + cfg.stale_sigma_growth_per_s * max(age_s, 0.0) if age_s == age_s else 1.0
         sh = hdop * cfg.r_pos_per_hdop_m * grow
         sv = vdop * cfg.r_alt_per_vdop_m * grow
-        r = np.diag([sh * sh, sh * sh, sv * sv])
         # h_gps_position, with the constant part of H built once
         x = self.x
         off, dpsi = antenna_offset(x.item(PSI), roll_rad, pitch_rad, self._lever_l)
         h = self._h_pos.copy()
-        z_pred = h.dot(x) + off
+        z_pred = h.dot(x)
         h[0, PSI], h[1, PSI] = dpsi
         gate = self.gate_pos
         if self.gps_rejects >= cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # many in a row: the filter drifted, not the receiver
-        ok = self._apply("gps_position", pos_enu_m - z_pred, h, r, gate)
+        (z0, z1, z2), (o0, o1, o2) = z_pred.tolist(), off
+        p0, p1, p2 = np.asarray(pos_enu_m, dtype=float).tolist()
+        ok = self._apply("gps_position", [p0 - (z0 + o0), p1 - (z1 + o1), p2 - (z2 + o2)],
+                         h, [sh * sh, sh * sh, sv * sv], gate)
         if ok:
             self.last_gps_s = self.t_s
             self.gps_rejects = 0
@@ -325,8 +331,8 @@ class EkfCore:
             zp, rows = gps_velocity_rows(v0, v1, psi, ddx, ddy)
             self._learn_speed_scale(speed_mps, math.hypot(zp[0], zp[1]))
             ve, vn = np.asarray(vel_en_mps, dtype=float).tolist()
-            self._apply("gps_velocity", np.array([ve - zp[0], vn - zp[1]]), np.array(rows),
-                        self.r_vel, self.gate_vel, _C0)
+            self._apply("gps_velocity", [ve - zp[0], vn - zp[1]], np.array(rows),
+                        self._r_vel_diag, self.gate_vel, _C0)
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
             return
         _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
@@ -346,12 +352,12 @@ class EkfCore:
         """Heading ``z`` (rad) against the predictions ``zs`` (rad) with Jacobian rows over
         :data:`SPEED_COLS` and noise ``var`` (rad^2) each; residuals wrapped."""
         m = len(zs)
-        resid = np.array([(z - zp + math.pi) % (2.0 * math.pi) - math.pi for zp in zs])
+        resid = [(z - zp + math.pi) % (2.0 * math.pi) - math.pi for zp in zs]
         gate = chi2_gate(self.cfg.gate_heading, m)
         n_rej = self.heading_rejects.get(kind, 0)
         if n_rej >= self.cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # a run of rejections: the filter's heading is what is off
-        ok = self._apply(kind, resid, np.array(rows), np.diag([var] * m), gate, _C0)
+        ok = self._apply(kind, resid, np.array(rows), [var] * m, gate, _C0)
         self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
     def _learn_speed_scale(self, gps_speed_mps: float, predicted_speed_mps: float) -> None:
@@ -421,31 +427,34 @@ class EkfCore:
         (z0, z1, z2), rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
         hb = np.array(rows)  # H is zero outside the v and psi columns
         hp = hb.dot(p[SPEED_COLS])  # H P
-        m = hp[:, SPEED_COLS].dot(hb.T).tolist()  # H P H^T
+        (m0, m1, m2), (_, m4, m5), (_, _, m8) = hp[:, SPEED_COLS].dot(hb.T).tolist()
         gate = self.gate_speed
         ok_w = ok_r = False
         if wheel_mps is not None:
             wheel_mps, vw = self._wheel_corrected(wheel_mps)
-            rw = [wheel_mps - z0, -z1, -z2]
-            nis, inv_w = nis3_plus(m, vw, rw)
-            ok_w = nis <= gate  # False for NaN
+            rw0 = wheel_mps - z0
+            xi_w = inv3_sym(m0 + vw, m1, m2, m4 + vw, m5, m8 + vw)  # H P H^T + R, inverted
+            ok_w = xi_w is not None and nis3_sym(xi_w, rw0, -z1, -z2) <= gate
         if radar_mps is not None:
             vr = self.var_radar
-            rr = [radar_mps * self.speed_scale - z0, -z1, -z2]
-            nis, inv_r = nis3_plus(m, vr, rr)
-            ok_r = nis <= gate
+            rr0 = radar_mps * self.speed_scale - z0
+            xi_r = inv3_sym(m0 + vr, m1, m2, m4 + vr, m5, m8 + vr)
+            ok_r = xi_r is not None and nis3_sym(xi_r, rr0, -z1, -z2) <= gate
         if ok_w and ok_r:
             iw, ir = 1.0 / vw, 1.0 / vr
             var = 1.0 / (iw + ir)
-            resid = [(iw * rw[0] + ir * rr[0]) * var, -z1, -z2]
-            _, inv = nis3_plus(m, var, resid)
+            r0 = (iw * rw0 + ir * rr0) * var
+            xi = inv3_sym(m0 + var, m1, m2, m4 + var, m5, m8 + var)
         elif ok_w:
-            resid, inv, var = rw, inv_w, vw
+            r0, xi, var = rw0, xi_w, vw
         elif ok_r:
-            resid, inv, var = rr, inv_r, vr
+            r0, xi, var = rr0, xi_r, vr
         if ok_w or ok_r:
-            self.x, self.p = joseph_gain_block(self.x, p, np.array(resid), hb, _C0, hp,
-                                               np.array(inv), var)
+            x00, x01, x02, x11, x12, x22 = xi
+            a = [x00 * r0 - x01 * z1 - x02 * z2, x01 * r0 - x11 * z1 - x12 * z2,
+                 x02 * r0 - x12 * z1 - x22 * z2]  # S^-1 resid
+            w = weight3_sym(m0 + var, m1, m2, m4 + var, m5, m8 + var, xi)
+            self.x, self.p = joseph_apply(self.x, p, hp, a, w)
             self._after_update()
         acc, rej = self.counts.accepted, self.counts.rejected
         if wheel_mps is not None:

@@ -100,60 +100,179 @@ def joseph_gain_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: 
         h_block: (m, w) the non-zero columns of H.
         c0: index of the first of them.
         hp: (m, n) ``H P`` (``= (P H^T)^T``).
-        s_inv: (m, m) inverse of ``S = H P H^T + R``.
+        s_inv: (m, m) ``X``, the inverse of ``S = H P H^T + R`` (any matrix: the gain is
+            ``K = (H P)^T X^T``).
         r: (m, m) measurement noise R, or a float ``var`` for ``R = var I``.
 
-    The covariance is the Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` evaluated as
-    ``N - K (H N - R K^T)`` with ``N = P (I - K H)^T = P - (H P)^T K^T``: the same product,
-    with the zero columns of H left out (H N needs only the rows ``c0 : c0 + w`` of N) and
-    the common factor K taken out. Like the textbook product it holds for any gain (an
-    error in K enters P only to second order). A handful of numpy calls on (m, n) arrays
-    instead of the (n, n) products of I - K H: at n = 13 the call overhead is the cost.
+    The covariance is the Joseph form ``(I - K H) P (I - K H)^T + K R K^T``, expanded:
+    with ``K^T = X H P`` it is ``P - K H P - (K H P)^T + K S K^T``, i.e.
+    ``P - (H P)^T W (H P)`` with the (m, m) weight ``W = X + X^T - X^T S X``
+    (:func:`joseph_weight`). The identity holds for any X, so an error in the gain still
+    enters P only to second order (``W = S^-1 - E^T S E`` for ``X = S^-1 + E``), as in
+    the textbook product; it needs two (m, n) products instead of the (n, n) ones of
+    ``I - K H``. The filter's hot paths run the same with W in scalar math
+    (:func:`joseph_apply`).
     """
-    # ndarray.dot: the method skips np.dot's dispatch, a good part of the cost at this size
-    kt = s_inv.dot(hp)  # K^T (m, n), as P is symmetric
-    x_new = x + resid.dot(kt)
+    w = h_block.shape[1]
+    rm = r * _eye(hp.shape[0]) if isinstance(r, (float, int)) else r
+    s = hp[:, c0:c0 + w].dot(h_block.T) + rm
+    weight = s_inv + s_inv.T - s_inv.T.dot(s).dot(s_inv)
+    return joseph_apply(x, p, hp, s_inv.T.dot(resid).tolist(), weight.tolist())
+
+
+def joseph_apply(x: np.ndarray, p: np.ndarray, hp: np.ndarray, a: list[float],
+                 weight: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """State and Joseph-form covariance after an update (:func:`joseph_gain_block`):
+    ``x + (H P)^T a`` with ``a = X^T resid`` (m floats; ``K resid``, heading wrapped) and
+    ``P - (H P)^T W (H P)`` with ``weight`` W (m rows of m floats); ``hp`` (m, n) ``H P``.
+    One (m+1, m) x (m, n) product gives both (numpy calls cost more than the flops)."""
+    g = np.array([a, *weight]).dot(hp)
+    x_new = x + g[0]
     x_new[PSI] = (x_new.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
-    n_ = p - hp.T.dot(kt)
-    hn = h_block.dot(n_[c0:c0 + h_block.shape[1]])
-    rkt = r * kt if isinstance(r, (float, int)) else r.dot(kt)
     # symmetric up to rounding; EkfCore symmetrizes it periodically
-    return x_new, n_ - kt.T.dot(hn - rkt)
+    return x_new, p - hp.T.dot(g[1:])
 
 
 def joseph_update_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: np.ndarray,
                         c0: int, r: np.ndarray, gate: float) -> UpdateResult:
     """:func:`joseph_update` (same gate, same Joseph covariance, heading wrapped) for an
     ``H`` that is zero outside the columns ``c0 : c0 + w``; ``h_block`` (m, w) holds those
-    columns, ``r`` (m, m) the noise."""
+    columns, ``r`` (m, m) the noise (diagonal R: :func:`joseph_update_rows`)."""
+    m = h_block.shape[0]
+    r = np.asarray(r, dtype=float)
+    if m <= 3 and not np.any(r - np.diag(np.diag(r))):
+        res = joseph_update_rows(x, p, np.asarray(resid, dtype=float).tolist(), h_block, c0,
+                                 np.diag(r).tolist(), gate)
+        if res[0] is None:
+            return UpdateResult(x, p, res[2], False)
+        return UpdateResult(res[0], res[1], res[2], True)
     w = h_block.shape[1]
     hp = h_block.dot(p[c0:c0 + w])  # H P: only the rows of P under H's columns
     s = hp[:, c0:c0 + w].dot(h_block.T) + r
-    nis, s_inv = _nis_inverse(s, resid)
+    s_inv = inverse_small(s)
+    nis = float(resid.dot(s_inv.dot(resid)))
     if not nis <= gate:  # also catches NaN
         return UpdateResult(x, p, nis, False)
     x_new, p_new = joseph_gain_block(x, p, resid, h_block, c0, hp, s_inv, r)
     return UpdateResult(x_new, p_new, nis, True)
 
 
-def _nis_inverse(s: np.ndarray, resid: np.ndarray) -> tuple[float, np.ndarray]:
-    """NIS ``resid^T S^-1 resid`` and ``S^-1``; for 2 and 3 rows in scalar math (NaN when S
-    is not positive definite, so that the update is rejected whatever the gate)."""
-    m = s.shape[0]
-    if m == 3:
-        nis, inv = nis3_plus(s.tolist(), 0.0, resid.tolist())
-        return nis, np.array(inv)
-    if m == 2:
-        (a, b), (c, d) = s.tolist()
-        det = a * d - b * c
-        if not (det > 0.0 and a > 0.0):
-            return math.nan, np.full((2, 2), math.nan)
-        i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
-        r0, r1 = resid.tolist()
-        return r0 * (i00 * r0 + i01 * r1) + r1 * (i10 * r0 + i11 * r1), np.array(
-            [[i00, i01], [i10, i11]])
-    s_inv = inverse_small(s)
-    return float(resid.dot(s_inv.dot(resid))), s_inv
+def joseph_update_rows(x: np.ndarray, p: np.ndarray, resid: list[float], h_block: np.ndarray,
+                       c0: int, r_diag: list[float], gate: float
+                       ) -> tuple[np.ndarray | None, np.ndarray | None, float]:
+    """The gated Joseph update of 1 to 3 rows with a diagonal noise, the inverse, NIS and
+    Joseph weight in scalar math (:func:`sym_weights`).
+
+    Args:
+        x: (n,) state; p: (n, n) covariance.
+        resid: m residuals (Python floats), measurement units.
+        h_block: (m, w) the non-zero columns ``c0 : c0 + w`` of H.
+        r_diag: m noise variances, measurement units squared.
+        gate: chi-square threshold on the NIS.
+
+    Returns:
+        (x, P, NIS) after the update, or (None, None, NIS) when gated out or S is not
+        positive definite (NIS NaN then).
+    """
+    w = h_block.shape[1]
+    hp = h_block.dot(p[c0:c0 + w]) if (c0 or w != p.shape[0]) else h_block.dot(p)
+    s = hp[:, c0:c0 + w].dot(h_block.T).tolist()
+    nis, a, weight = sym_weights(s, r_diag, resid)
+    if not nis <= gate:  # also catches NaN
+        return None, None, nis
+    x_new, p_new = joseph_apply(x, p, hp, a, weight)
+    return x_new, p_new, nis
+
+
+def sym_weights(m: list[list[float]], r_diag: list[float], resid: list[float]
+                ) -> tuple[float, list[float], list[list[float]]]:
+    """For ``S = m + diag(r_diag)`` (1 to 3 rows, symmetrized from its upper triangle):
+    the NIS ``resid^T S^-1 resid``, ``a = S^-1 resid`` and the Joseph weight
+    ``W = 2 X - X S X`` of the computed inverse X (:func:`joseph_gain_block`), in scalar
+    math on Python floats; NaN NIS when S is not positive definite."""
+    k = len(r_diag)
+    if k == 3:
+        s0, s1, s2 = m
+        s00, s01, s02 = s0[0] + r_diag[0], s0[1], s0[2]
+        s11, s12, s22 = s1[1] + r_diag[1], s1[2], s2[2] + r_diag[2]
+        xi = inv3_sym(s00, s01, s02, s11, s12, s22)
+        if xi is None:
+            return math.nan, [], []
+        r0, r1, r2 = resid
+        x00, x01, x02, x11, x12, x22 = xi
+        a0 = x00 * r0 + x01 * r1 + x02 * r2
+        a1 = x01 * r0 + x11 * r1 + x12 * r2
+        a2 = x02 * r0 + x12 * r1 + x22 * r2
+        return (r0 * a0 + r1 * a1 + r2 * a2, [a0, a1, a2],
+                weight3_sym(s00, s01, s02, s11, s12, s22, xi))
+    if k == 2:
+        s00, s01, s11 = m[0][0] + r_diag[0], m[0][1], m[1][1] + r_diag[1]
+        det = s00 * s11 - s01 * s01
+        if not (det > 0.0 and s00 > 0.0):
+            return math.nan, [], []
+        x00, x01, x11 = s11 / det, -s01 / det, s00 / det
+        r0, r1 = resid
+        a0, a1 = x00 * r0 + x01 * r1, x01 * r0 + x11 * r1
+        t00, t01 = s00 * x00 + s01 * x01, s00 * x01 + s01 * x11  # S X
+        t10, t11 = s01 * x00 + s11 * x01, s01 * x01 + s11 * x11
+        w01 = 2.0 * x01 - (x00 * t01 + x01 * t11)
+        return (r0 * a0 + r1 * a1, [a0, a1],
+                [[2.0 * x00 - (x00 * t00 + x01 * t10), w01],
+                 [w01, 2.0 * x11 - (x01 * t01 + x11 * t11)]])
+    if k == 1:
+        s00 = m[0][0] + r_diag[0]
+        if not s00 > 0.0:
+            return math.nan, [], []
+        x00 = 1.0 / s00
+        a0 = x00 * resid[0]
+        return resid[0] * a0, [a0], [[2.0 * x00 - x00 * s00 * x00]]
+    raise ValueError(f"sym_weights takes 1 to 3 rows, not {k}")
+
+
+def inv3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float
+             ) -> tuple[float, float, float, float, float, float] | None:
+    """Inverse of the symmetric 3x3 ``[[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]]``
+    as its upper triangle (x00, x01, x02, x11, x12, x22), by cofactors; None when the
+    matrix is not positive definite (or NaN)."""
+    c0 = s11 * s22 - s12 * s12
+    c1 = s02 * s12 - s01 * s22
+    c2 = s01 * s12 - s02 * s11
+    det = s00 * c0 + s01 * c1 + s02 * c2
+    if not (det > 0.0 and s00 > 0.0 and s00 * s11 > s01 * s01):
+        return None
+    return (c0 / det, c1 / det, c2 / det, (s00 * s22 - s02 * s02) / det,
+            (s01 * s02 - s00 * s12) / det, (s00 * s11 - s01 * s01) / det)
+
+
+def nis3_sym(xi: tuple[float, ...], r0: float, r1: float, r2: float) -> float:
+    """``r^T X r`` for the symmetric 3x3 X given as its upper triangle (:func:`inv3_sym`)."""
+    x00, x01, x02, x11, x12, x22 = xi
+    return (x00 * r0 * r0 + x11 * r1 * r1 + x22 * r2 * r2
+            + 2.0 * (x01 * r0 * r1 + x02 * r0 * r2 + x12 * r1 * r2))
+
+
+def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
+                xi: tuple[float, ...]) -> list[list[float]]:
+    """The Joseph weight ``W = 2 X - X S X`` (3 rows of 3) of a symmetric 3x3 S and its
+    computed symmetric inverse X (both as upper triangles; :func:`joseph_gain_block`)."""
+    x00, x01, x02, x11, x12, x22 = xi
+    # T = S X
+    t00 = s00 * x00 + s01 * x01 + s02 * x02
+    t01 = s00 * x01 + s01 * x11 + s02 * x12
+    t02 = s00 * x02 + s01 * x12 + s02 * x22
+    t10 = s01 * x00 + s11 * x01 + s12 * x02
+    t11 = s01 * x01 + s11 * x11 + s12 * x12
+    t12 = s01 * x02 + s11 * x12 + s12 * x22
+    t20 = s02 * x00 + s12 * x01 + s22 * x02
+    t21 = s02 * x01 + s12 * x11 + s22 * x12
+    t22 = s02 * x02 + s12 * x12 + s22 * x22
+    w00 = 2.0 * x00 - (x00 * t00 + x01 * t10 + x02 * t20)
+    w01 = 2.0 * x01 - (x00 * t01 + x01 * t11 + x02 * t21)
+    w02 = 2.0 * x02 - (x00 * t02 + x01 * t12 + x02 * t22)
+    w11 = 2.0 * x11 - (x01 * t01 + x11 * t11 + x12 * t21)
+    w12 = 2.0 * x12 - (x01 * t02 + x11 * t12 + x12 * t22)
+    w22 = 2.0 * x22 - (x02 * t02 + x12 * t12 + x22 * t22)
+    return [[w00, w01, w02], [w01, w11, w12], [w02, w12, w22]]
 
 
 def nis3_plus(m: list[list[float]], var: float, r: list[float]

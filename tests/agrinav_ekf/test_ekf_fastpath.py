@@ -51,10 +51,11 @@ class ReferenceCore(EkfCore):
         self.x, self.p = x, f @ self.p @ f.T + q
         self.t_s += t_s
 
-    def _apply(self, kind, resid, h, r, gate, c0=0):
+    def _apply(self, kind, resid, h, r_diag, gate, c0=0):
         dense = np.zeros((h.shape[0], self.layout.n))
         dense[:, c0:c0 + h.shape[1]] = h
-        res = joseph_update(self.x, self.p, resid, dense, r, gate)
+        res = joseph_update(self.x, self.p, np.asarray(resid, dtype=float), dense,
+                            np.diag(np.asarray(r_diag, dtype=float)), gate)
         self.counts.bump("accepted" if res.accepted else "rejected", kind)
         if res.accepted:
             self.x, self.p = res.x, res.p
