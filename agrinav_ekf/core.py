@@ -27,7 +27,6 @@ from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
     inv3_sym,
-    joseph_apply,
     joseph_update_rows,
     nis3_sym,
     weight3_sym,
@@ -235,8 +234,7 @@ class EkfCore:
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
         t_s = float(t_s)  # Python floats: numpy scalars make the scalar math below slower
         x0 = self.x
-        x, f, q0 = self.segments.step(x0, t_s, float(dpsi_rad), dv_mps, dp_m)
-        x[PSI] = (x.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
+        x, f, q0 = self.segments.step(x0, t_s, float(dpsi_rad), dv_mps, dp_m, True)
         self.x = x
         p = self.p
         # the start half of the heading noise (and any extra, all at the start)
@@ -451,10 +449,16 @@ class EkfCore:
             r0, xi, var = rr0, xi_r, vr
         if ok_w or ok_r:
             x00, x01, x02, x11, x12, x22 = xi
-            a = [x00 * r0 - x01 * z1 - x02 * z2, x01 * r0 - x11 * z1 - x12 * z2,
-                 x02 * r0 - x12 * z1 - x22 * z2]  # S^-1 resid
-            w = weight3_sym(m0 + var, m1, m2, m4 + var, m5, m8 + var, xi)
-            self.x, self.p = joseph_apply(self.x, p, hp, a, w)
+            # joseph_apply, inlined: [S^-1 resid; W] in one array, (H P)^T times it
+            (w00, w01, w02), (_, w11, w12), (_, _, w22) = weight3_sym(
+                m0 + var, m1, m2, m4 + var, m5, m8 + var, xi)
+            g = np.array([x00 * r0 - x01 * z1 - x02 * z2, x01 * r0 - x11 * z1 - x12 * z2,
+                          x02 * r0 - x12 * z1 - x22 * z2, w00, w01, w02, w01, w11, w12,
+                          w02, w12, w22]).reshape(4, 3).dot(hp)
+            x = self.x + g[0]
+            x[PSI] = (x.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
+            self.x = x
+            self.p = p - hp.T.dot(g[1:])  # the Joseph form (joseph_gain_block)
             self._after_update()
         acc, rej = self.counts.accepted, self.counts.rejected
         if wheel_mps is not None:

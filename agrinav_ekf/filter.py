@@ -413,6 +413,7 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     p_post = np.zeros((m, n, n)) if keep else None
 
     dv_l, dp_l = dv.tolist(), dp.tolist()
+    dt_l, dpsi_l, nodes_l = dt_s.tolist(), dpsi.tolist(), nodes.tolist()  # floats: cheaper
     g, v, wh, ra, mg = stream.gps_pos, stream.gps_vel, stream.wheel, stream.radar, \
         stream.mag_heading
     kinds = ev.kind.tolist()
@@ -427,9 +428,9 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     for j in range(m):  # per node: one closed-form predict, then that node's updates
         if j:
             if untracked:  # more heading noise until the gyro bias is tracked
-                core.q_psi_extra = untracked if nodes[j - 1] < bias_from_s else 0.0
-            core.predict(dt_s[j], dpsi[j], dv_l[j], dp_l[j])
-            core.t_s = float(nodes[j])
+                core.q_psi_extra = untracked if nodes_l[j - 1] < bias_from_s else 0.0
+            core.predict(dt_l[j], dpsi_l[j], dv_l[j], dp_l[j])
+            core.t_s = nodes_l[j]
         if keep:
             x_prior[j] = core.x
         while e < ne and ev_node_l[e] == j:

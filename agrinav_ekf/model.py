@@ -274,13 +274,14 @@ class ColoredDiscretizer:
 def _blocks3(phi_d: np.ndarray | None, layout: StateLayout
              ) -> tuple[tuple[float, ...], ...] | None:
     """The rows of a colored transition made of two 3x3 blocks (East, North; nothing
-    across them) as Python floats, each row the 3 entries within its block; None for any
-    other layout."""
+    across them) as 18 Python floats, row by row, each row the 3 entries within its
+    block; None for any other layout."""
     if phi_d is None or layout.n_dx != 3 or layout.n_dy != 3:
         return None
     if np.any(phi_d[:3, 3:]) or np.any(phi_d[3:, :3]):
         return None
-    return tuple(tuple(r) for r in np.vstack([phi_d[:3, :3], phi_d[3:, 3:]]).tolist())
+    # flat (18 floats, row by row): one unpacking in the hot loop
+    return tuple(np.vstack([phi_d[:3, :3], phi_d[3:, 3:]]).ravel().tolist())
 
 
 class SegmentModel:
@@ -322,37 +323,47 @@ class SegmentModel:
             self._cache[key] = hit
         return hit
 
-    def step(self, x: np.ndarray, t_s: float, dpsi_rad: float, dv_mps, dp_m
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, x: np.ndarray, t_s: float, dpsi_rad: float, dv_mps, dp_m,
+             wrap: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x_end, F, Q0) of one segment: :func:`predict_mean` and :func:`transition`; the
         full :func:`process_noise` is ``Q0 + F (q_psi T / 2 e_psi e_psi^T) F^T``, so the
         caller adds ``q_psi T / 2`` to ``P[psi, psi]`` before ``F P F^T + Q0``.
-        ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest). The returned F is a cached
+        ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest); ``wrap``: the end heading
+        wrapped to [-pi, pi). The returned F is a cached
         array that the next call for the same segment length overwrites: use it at once."""
         f0, q0, phi_d, rows = self._templates(t_s)
         xl = x.tolist()  # scalar math on Python floats: cheaper than numpy at 13 values
         c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
         dp0, dp1, dp2 = dp_m
         dv0, dv1, dv2 = dv_mps
-        nav = [xl[0] + xl[3] * t_s + c * dp0 - s * dp1,
-               xl[1] + xl[4] * t_s + s * dp0 + c * dp1,
-               xl[2] + xl[5] * t_s + dp2,
-               xl[3] + c * dv0 - s * dv1,
-               xl[4] + s * dv0 + c * dv1,
-               xl[5] + dv2,
-               xl[PSI] + dpsi_rad]
+        psi_end = xl[PSI] + dpsi_rad
+        if wrap:
+            psi_end = (psi_end + math.pi) % (2.0 * math.pi) - math.pi
         if rows is not None:  # the paper's third-order axes, unrolled
-            d0, d1, d2, e0, e1, e2 = xl[NAV:]
-            r0, r1, r2, r3, r4, r5 = rows
-            out = np.array(nav + [r0[0] * d0 + r0[1] * d1 + r0[2] * d2,
-                                  r1[0] * d0 + r1[1] * d1 + r1[2] * d2,
-                                  r2[0] * d0 + r2[1] * d1 + r2[2] * d2,
-                                  r3[0] * e0 + r3[1] * e1 + r3[2] * e2,
-                                  r4[0] * e0 + r4[1] * e1 + r4[2] * e2,
-                                  r5[0] * e0 + r5[1] * e1 + r5[2] * e2])
+            p0, p1, p2, v0, v1, v2, _, d0, d1, d2, e0, e1, e2 = xl
+            a0, a1, a2, a3, a4, a5, a6, a7, a8, b0, b1, b2, b3, b4, b5, b6, b7, b8 = rows
+            out = np.array([p0 + v0 * t_s + c * dp0 - s * dp1,
+                            p1 + v1 * t_s + s * dp0 + c * dp1,
+                            p2 + v2 * t_s + dp2,
+                            v0 + c * dv0 - s * dv1,
+                            v1 + s * dv0 + c * dv1,
+                            v2 + dv2,
+                            psi_end,
+                            a0 * d0 + a1 * d1 + a2 * d2,
+                            a3 * d0 + a4 * d1 + a5 * d2,
+                            a6 * d0 + a7 * d1 + a8 * d2,
+                            b0 * e0 + b1 * e1 + b2 * e2,
+                            b3 * e0 + b4 * e1 + b5 * e2,
+                            b6 * e0 + b7 * e1 + b8 * e2])
         else:
             out = np.empty_like(x)
-            out[:NAV] = nav
+            out[:NAV] = [xl[0] + xl[3] * t_s + c * dp0 - s * dp1,
+                         xl[1] + xl[4] * t_s + s * dp0 + c * dp1,
+                         xl[2] + xl[5] * t_s + dp2,
+                         xl[3] + c * dv0 - s * dv1,
+                         xl[4] + s * dv0 + c * dv1,
+                         xl[5] + dv2,
+                         psi_end]
             if phi_d is not None:
                 out[NAV:] = phi_d @ x[NAV:]
         f = f0  # cached: only its heading column varies, and it is rewritten on every call

@@ -126,7 +126,8 @@ def joseph_apply(x: np.ndarray, p: np.ndarray, hp: np.ndarray, a: list[float],
     ``x + (H P)^T a`` with ``a = X^T resid`` (m floats; ``K resid``, heading wrapped) and
     ``P - (H P)^T W (H P)`` with ``weight`` W (m rows of m floats); ``hp`` (m, n) ``H P``.
     One (m+1, m) x (m, n) product gives both (numpy calls cost more than the flops)."""
-    g = np.array([a, *weight]).dot(hp)
+    m = len(a)
+    g = np.array(a + [v for row in weight for v in row]).reshape(m + 1, m).dot(hp)
     x_new = x + g[0]
     x_new[PSI] = (x_new.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
     # symmetric up to rounding; EkfCore symmetrizes it periodically
