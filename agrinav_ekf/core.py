@@ -268,6 +268,31 @@ class EkfCore:
             q[1, 1] += dq
         return f, q
 
+    def segment_models(self, x: np.ndarray, t_s: np.ndarray, dv_mps: np.ndarray,
+                       dp_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`segment_model` for K segments at once: start states ``x`` (K, n), lengths
+        ``t_s`` (K,) s, increments ``dv_mps``, ``dp_m`` (K, 3); returns F and Q (K, n, n),
+        the same numbers (the same cached templates, the same heading terms)."""
+        t_s = np.asarray(t_s, dtype=float)
+        keys = np.floor(t_s * 1e7 + 0.5).astype(np.int64)  # SegmentModel's length buckets
+        _, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+        tmpl = [self.segments.templates(float(t_s[i])) for i in first]
+        f = np.stack([tp[0] for tp in tmpl])[inv]  # a fresh (K, n, n) copy
+        q = np.stack([tp[1] for tp in tmpl])[inv]
+        psi = x[:, PSI]
+        c, s = np.cos(psi), np.sin(psi)
+        dp0, dp1, dv0, dv1 = dp_m[:, 0], dp_m[:, 1], dv_mps[:, 0], dv_mps[:, 1]
+        f[:, 0, PSI], f[:, 1, PSI] = -s * dp0 - c * dp1, c * dp0 - s * dp1
+        f[:, 3, PSI], f[:, 4, PSI] = -s * dv0 - c * dv1, c * dv0 - s * dv1
+        g = f[:, :, PSI]
+        q += ((0.5 * self.q_psi + self.q_psi_extra) * t_s)[:, None, None] * (
+            g[:, :, None] * g[:, None, :])
+        if self.q_pos_speed:  # as in predict
+            dq = self.q_pos_speed * (x[:, 3] ** 2 + x[:, 4] ** 2) * t_s
+            q[:, 0, 0] += dq
+            q[:, 1, 1] += dq
+        return f, q
+
     # ---------------------------------------------------------------- updates
     def _apply(self, kind: str, resid: list[float], h: np.ndarray, r_diag: list[float],
                gate: float, c0: int = 0) -> bool:

@@ -7,6 +7,10 @@ posterior of node j (the same linearization the forward pass used), then
     x_j^s = x_j + C (x_{j+1}^s - x_{j+1}^prior),   P_j^s = P_j + C (P_{j+1}^s - P_prior) C^T,
 
 with the heading difference wrapped.
+
+F, Q, P_prior and the gain C depend on the forward pass only, so they are computed for a
+block of nodes at once (stacked arrays, one numpy call per block instead of per node);
+only the two recursions (x^s and P^s need the next node's smoothed values) are a loop.
 """
 
 from __future__ import annotations
@@ -19,6 +23,32 @@ from agrinav_ekf.core import EkfCore
 from agrinav_ekf.filter import ForwardPass
 from agrinav_ekf.model import NAV, PSI
 
+# nodes per stacked block: bounds the memory of the (block, n, n) arrays (~1.4 MB each at
+# 13 states) while keeping the per-block call overhead negligible
+BLOCK = 1024
+
+
+def smoother_gains(p_post: np.ndarray, f: np.ndarray, q: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(P_prior, C) of K segments: ``P_prior = F P F^T + Q`` (symmetrized) and the RTS gain
+    ``C = P F^T P_prior^-1``, from posteriors ``p_post``, transitions ``f`` and noises ``q``
+    (all (K, n, n)). A P_prior that is not positive definite (Cholesky fails) takes the
+    pseudo-inverse, node by node."""
+    pf = p_post @ f.transpose(0, 2, 1)
+    p_prior = f @ pf + q
+    p_prior = 0.5 * (p_prior + p_prior.transpose(0, 2, 1))
+    try:
+        np.linalg.cholesky(p_prior)  # all positive definite: one stacked solve
+        c = np.linalg.solve(p_prior, pf.transpose(0, 2, 1)).transpose(0, 2, 1)
+    except np.linalg.LinAlgError:
+        c = np.empty_like(pf)
+        for i in range(pf.shape[0]):  # rare: a block with a degenerate prior
+            try:
+                c[i] = cho_solve(cho_factor(p_prior[i]), pf[i].T).T
+            except np.linalg.LinAlgError:
+                c[i] = pf[i] @ np.linalg.pinv(p_prior[i])
+    return p_prior, c
+
 
 def rts_smooth(fp: ForwardPass, core: EkfCore) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed states (M, n) and (p, v, psi) covariances (M, 7, 7) at every node of ``fp``
@@ -30,22 +60,22 @@ def rts_smooth(fp: ForwardPass, core: EkfCore) -> tuple[np.ndarray, np.ndarray]:
     ps_nav = np.empty((m, NAV, NAV))
     ps = fp.p_post[m - 1].copy()
     ps_nav[m - 1] = ps[:NAV, :NAV]
-    for j in range(m - 2, -1, -1):  # sequential by nature: each step needs the next one
-        pj = fp.p_post[j]
-        f, q = core.segment_model(fp.x_post[j], fp.dt_s[j + 1], fp.dv_mps[j + 1],
-                                  fp.dp_m[j + 1])
-        pf = pj @ f.T
-        p_prior = f @ pf + q
-        p_prior = 0.5 * (p_prior + p_prior.T)
-        try:
-            c = cho_solve(cho_factor(p_prior), pf.T).T
-        except np.linalg.LinAlgError:
-            c = pf @ np.linalg.pinv(p_prior)
-        d = xs[j + 1] - fp.x_prior[j + 1]
-        d[PSI] = (d[PSI] + np.pi) % (2.0 * np.pi) - np.pi
-        xs[j] = fp.x_post[j] + c @ d
-        ps = pj + c @ (ps - p_prior) @ c.T
-        ps = 0.5 * (ps + ps.T)
-        ps_nav[j] = ps[:NAV, :NAV]
+    hi = m - 1  # nodes lo .. hi-1 are smoothed from their successors
+    while hi > 0:
+        lo = max(hi - BLOCK, 0)
+        f, q = core.segment_models(fp.x_post[lo:hi], fp.dt_s[lo + 1:hi + 1],
+                                   fp.dv_mps[lo + 1:hi + 1], fp.dp_m[lo + 1:hi + 1])
+        p_prior, c = smoother_gains(fp.p_post[lo:hi], f, q)
+        x_post, x_prior, p_post = fp.x_post, fp.x_prior, fp.p_post
+        for i in range(hi - lo - 1, -1, -1):  # sequential by nature: each step needs the next
+            j = lo + i
+            ci = c[i]
+            d = xs[j + 1] - x_prior[j + 1]
+            d[PSI] = (d.item(PSI) + np.pi) % (2.0 * np.pi) - np.pi
+            xs[j] = x_post[j] + ci.dot(d)
+            ps = p_post[j] + ci.dot(ps - p_prior[i]).dot(ci.T)
+            ps = 0.5 * (ps + ps.T)
+            ps_nav[j] = ps[:NAV, :NAV]
+        hi = lo
     xs[:, PSI] = (xs[:, PSI] + np.pi) % (2.0 * np.pi) - np.pi
     return xs, ps_nav

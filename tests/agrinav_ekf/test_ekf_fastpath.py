@@ -225,3 +225,79 @@ def test_rts_over_the_fast_forward_pass_only_shrinks_sigma(synth):
     # RTS: no larger sigma than the filter anywhere, smaller on average
     assert np.all(smooth.sigma_en_m <= batch.sigma_en_m * (1 + 1e-9))
     assert smooth.sigma_en_m.mean() < 0.95 * batch.sigma_en_m.mean()
+
+
+def _rts_reference(fp, core):
+    """The RTS pass node by node with the scalar segment model (the plain form)."""
+    from scipy.linalg import cho_factor, cho_solve
+
+    m = fp.x_post.shape[0]
+    xs = fp.x_post.copy()
+    ps_nav = np.empty((m, NAV, NAV))
+    ps = fp.p_post[m - 1].copy()
+    ps_nav[m - 1] = ps[:NAV, :NAV]
+    for j in range(m - 2, -1, -1):
+        pj = fp.p_post[j]
+        f, q = core.segment_model(fp.x_post[j], fp.dt_s[j + 1], fp.dv_mps[j + 1],
+                                  fp.dp_m[j + 1])
+        f = f.copy()
+        pf = pj @ f.T
+        p_prior = f @ pf + q
+        p_prior = 0.5 * (p_prior + p_prior.T)
+        c = cho_solve(cho_factor(p_prior), pf.T).T
+        d = xs[j + 1] - fp.x_prior[j + 1]
+        d[PSI] = (d[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        xs[j] = fp.x_post[j] + c @ d
+        ps = pj + c @ (ps - p_prior) @ c.T
+        ps = 0.5 * (ps + ps.T)
+        ps_nav[j] = ps[:NAV, :NAV]
+    xs[:, PSI] = (xs[:, PSI] + np.pi) % (2.0 * np.pi) - np.pi
+    return xs, ps_nav
+
+
+@pytest.mark.parametrize("speed_noise", [False, True])
+def test_stacked_segment_models_equal_the_scalar_one(synth, speed_noise):
+    stream, _ = synth(60.0, seed=7)
+    cfg = EkfConfig(q_pos_per_speed=0.03) if speed_noise else EkfConfig()
+    fp, core = ekf_filter.forward_pass(stream, cfg, keep=True)
+    core.q_psi_extra = 1e-5  # the extra heading noise enters both the same way
+    sl = slice(0, fp.x_post.shape[0] - 1)
+    nxt = slice(1, fp.x_post.shape[0])
+    f, q = core.segment_models(fp.x_post[sl], fp.dt_s[nxt], fp.dv_mps[nxt], fp.dp_m[nxt])
+    assert np.unique(np.round(fp.dt_s[nxt], 6)).size > 1  # several segment lengths
+    for j in range(0, f.shape[0], 7):
+        f1, q1 = core.segment_model(fp.x_post[j], fp.dt_s[j + 1], fp.dv_mps[j + 1],
+                                    fp.dp_m[j + 1])
+        np.testing.assert_allclose(f[j], f1, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(q[j], q1, rtol=1e-13, atol=1e-18)
+
+
+def test_blockwise_rts_equals_node_by_node_reference(synth, monkeypatch):
+    import agrinav_ekf.smoother as smoother
+
+    stream, _ = synth(120.0, seed=12)
+    fp, core = ekf_filter.forward_pass(stream, EkfConfig(), keep=True)
+    monkeypatch.setattr(smoother, "BLOCK", 97)  # several blocks, a short last one
+    xs, ps = smoother.rts_smooth(fp, core)
+    xr, pr = _rts_reference(fp, core)
+    assert np.abs(xs[:, :3] - xr[:, :3]).max() < 1e-6
+    d = np.sqrt(np.einsum("kii->ki", pr))
+    assert (np.abs(ps - pr) / (d[:, :, None] * d[:, None, :])).max() < 1e-9
+    # the smoother did something: the start is pulled towards later information
+    assert np.abs(xs[:, :2] - fp.x_post[:, :2]).max() > 0.05
+
+
+def test_smoother_gains_fall_back_to_the_pseudo_inverse():
+    from agrinav_ekf.smoother import smoother_gains
+
+    rng = np.random.default_rng(8)
+    n = 5
+    a = rng.normal(size=(3, n, n))
+    p = a @ a.transpose(0, 2, 1) + np.eye(n)
+    f = np.repeat(np.eye(n)[None], 3, axis=0)
+    q = np.zeros((3, n, n))
+    q[1] = -p[1]  # P_prior = 0 for the middle node: not positive definite
+    p_prior, c = smoother_gains(p, f, q)
+    np.testing.assert_allclose(c[0], p[0] @ np.linalg.inv(p_prior[0]), atol=1e-10)
+    np.testing.assert_allclose(c[2], p[2] @ np.linalg.inv(p_prior[2]), atol=1e-10)
+    np.testing.assert_allclose(c[1], 0.0, atol=1e-12)  # pinv of 0
