@@ -309,8 +309,9 @@ class EkfCore:
         return True
 
     def _after_update(self) -> None:
+        # symmetrize and check every 64 updates (and at once if P[0, 0] is lost)
         self._n_updates += 1
-        if self._n_updates % 64 == 0 or not self.p[0, 0] > 0:
+        if self._n_updates % 64 == 0 or not self.p.item(0) > 0:
             self.p = ensure_pd(self.p)
 
     def gps_position(self, pos_enu_m: np.ndarray, hdop: float, vdop: float, age_s: float,
@@ -446,8 +447,9 @@ class EkfCore:
         # the filter's hottest path (10 pairs per simulated second): scalar math on Python
         # floats, and numpy only on (3, n) blocks, where the call overhead is the cost
         p = self.p
-        _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()
-        (z0, z1, z2), rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
+        xl = self.x.tolist()
+        (z0, z1, z2), rows = forward_speed_rows(xl[3], xl[4], xl[5], xl[PSI], roll_rad,
+                                                pitch_rad)
         hb = np.array(rows)  # H is zero outside the v and psi columns
         hp = hb.dot(p[SPEED_COLS])  # H P
         (m0, m1, m2), (_, m4, m5), (_, _, m8) = hp[:, SPEED_COLS].dot(hb.T).tolist()
@@ -475,16 +477,20 @@ class EkfCore:
         if ok_w or ok_r:
             x00, x01, x02, x11, x12, x22 = xi
             # joseph_apply, inlined: [S^-1 resid; W] in one array, (H P)^T times it
-            (w00, w01, w02), (_, w11, w12), (_, _, w22) = weight3_sym(
-                m0 + var, m1, m2, m4 + var, m5, m8 + var, xi)
+            w00, w01, w02, w11, w12, w22 = weight3_sym(m0 + var, m1, m2, m4 + var, m5,
+                                                       m8 + var, xi)
             g = np.array([x00 * r0 - x01 * z1 - x02 * z2, x01 * r0 - x11 * z1 - x12 * z2,
                           x02 * r0 - x12 * z1 - x22 * z2, w00, w01, w02, w01, w11, w12,
                           w02, w12, w22]).reshape(4, 3).dot(hp)
             x = self.x + g[0]
-            x[PSI] = (x.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
+            v = x.item(PSI)
+            if not -math.pi <= v < math.pi:
+                x[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
             self.x = x
-            self.p = p - hp.T.dot(g[1:])  # the Joseph form (joseph_gain_block)
-            self._after_update()
+            p = self.p = p - hp.T.dot(g[1:])  # the Joseph form (joseph_gain_block)
+            n = self._n_updates = self._n_updates + 1  # _after_update, inlined
+            if n % 64 == 0 or not p.item(0) > 0:
+                self.p = ensure_pd(p)
         acc, rej = self.counts.accepted, self.counts.rejected
         if wheel_mps is not None:
             t = acc if ok_w else rej

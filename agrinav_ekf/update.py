@@ -117,21 +117,27 @@ def joseph_gain_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: 
     rm = r * _eye(hp.shape[0]) if isinstance(r, (float, int)) else r
     s = hp[:, c0:c0 + w].dot(h_block.T) + rm
     weight = s_inv + s_inv.T - s_inv.T.dot(s).dot(s_inv)
-    return joseph_apply(x, p, hp, s_inv.T.dot(resid).tolist(), weight.tolist())
+    return joseph_apply(x, p, hp, s_inv.T.dot(resid).tolist() + weight.ravel().tolist())
 
 
-def joseph_apply(x: np.ndarray, p: np.ndarray, hp: np.ndarray, a: list[float],
-                 weight: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
+def joseph_apply(x: np.ndarray, p: np.ndarray, hp: np.ndarray, a_w: list[float]
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """State and Joseph-form covariance after an update (:func:`joseph_gain_block`):
-    ``x + (H P)^T a`` with ``a = X^T resid`` (m floats; ``K resid``, heading wrapped) and
-    ``P - (H P)^T W (H P)`` with ``weight`` W (m rows of m floats); ``hp`` (m, n) ``H P``.
-    One (m+1, m) x (m, n) product gives both (numpy calls cost more than the flops)."""
-    m = len(a)
-    g = np.array(a + [v for row in weight for v in row]).reshape(m + 1, m).dot(hp)
-    x_new = x + g[0]
-    x_new[PSI] = (x_new.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
-    # symmetric up to rounding; EkfCore symmetrizes it periodically
-    return x_new, p - hp.T.dot(g[1:])
+    ``x + (H P)^T a`` with ``a = X^T resid`` (``K resid``; heading wrapped) and
+    ``P - (H P)^T W (H P)`` with the Joseph weight W; ``hp`` (m, n) ``H P``, ``a_w`` the
+    m floats of ``a`` then the m x m of W row by row. One (m+1, m) x (m, n) product gives
+    both (numpy calls cost more than the flops)."""
+    m = hp.shape[0]
+    g = np.array(a_w).reshape(m + 1, m).dot(hp)
+    return _wrapped(x + g[0]), p - hp.T.dot(g[1:])  # symmetric up to rounding
+
+
+def _wrapped(x: np.ndarray) -> np.ndarray:
+    """``x`` with its heading wrapped to [-pi, pi) (in place; written only when outside)."""
+    v = x.item(PSI)
+    if not -math.pi <= v < math.pi:
+        x[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
+    return x
 
 
 def joseph_update_block(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: np.ndarray,
@@ -178,19 +184,20 @@ def joseph_update_rows(x: np.ndarray, p: np.ndarray, resid: list[float], h_block
     w = h_block.shape[1]
     hp = h_block.dot(p[c0:c0 + w]) if (c0 or w != p.shape[0]) else h_block.dot(p)
     s = hp[:, c0:c0 + w].dot(h_block.T).tolist()
-    nis, a, weight = sym_weights(s, r_diag, resid)
+    nis, a_w = sym_weights(s, r_diag, resid)
     if not nis <= gate:  # also catches NaN
         return None, None, nis
-    x_new, p_new = joseph_apply(x, p, hp, a, weight)
+    x_new, p_new = joseph_apply(x, p, hp, a_w)
     return x_new, p_new, nis
 
 
 def sym_weights(m: list[list[float]], r_diag: list[float], resid: list[float]
-                ) -> tuple[float, list[float], list[list[float]]]:
+                ) -> tuple[float, list[float]]:
     """For ``S = m + diag(r_diag)`` (1 to 3 rows, symmetrized from its upper triangle):
-    the NIS ``resid^T S^-1 resid``, ``a = S^-1 resid`` and the Joseph weight
-    ``W = 2 X - X S X`` of the computed inverse X (:func:`joseph_gain_block`), in scalar
-    math on Python floats; NaN NIS when S is not positive definite."""
+    the NIS ``resid^T S^-1 resid`` and, as one list for :func:`joseph_apply`,
+    ``a = S^-1 resid`` then the Joseph weight ``W = 2 X - X S X`` of the computed inverse
+    X row by row (:func:`joseph_gain_block`), in scalar math on Python floats; NaN NIS
+    (and an empty list) when S is not positive definite."""
     k = len(r_diag)
     if k == 3:
         s0, s1, s2 = m
@@ -198,35 +205,36 @@ def sym_weights(m: list[list[float]], r_diag: list[float], resid: list[float]
         s11, s12, s22 = s1[1] + r_diag[1], s1[2], s2[2] + r_diag[2]
         xi = inv3_sym(s00, s01, s02, s11, s12, s22)
         if xi is None:
-            return math.nan, [], []
+            return math.nan, []
         r0, r1, r2 = resid
         x00, x01, x02, x11, x12, x22 = xi
         a0 = x00 * r0 + x01 * r1 + x02 * r2
         a1 = x01 * r0 + x11 * r1 + x12 * r2
         a2 = x02 * r0 + x12 * r1 + x22 * r2
-        return (r0 * a0 + r1 * a1 + r2 * a2, [a0, a1, a2],
-                weight3_sym(s00, s01, s02, s11, s12, s22, xi))
+        w00, w01, w02, w11, w12, w22 = weight3_sym(s00, s01, s02, s11, s12, s22, xi)
+        return (r0 * a0 + r1 * a1 + r2 * a2,
+                [a0, a1, a2, w00, w01, w02, w01, w11, w12, w02, w12, w22])
     if k == 2:
         s00, s01, s11 = m[0][0] + r_diag[0], m[0][1], m[1][1] + r_diag[1]
         det = s00 * s11 - s01 * s01
         if not (det > 0.0 and s00 > 0.0):
-            return math.nan, [], []
+            return math.nan, []
         x00, x01, x11 = s11 / det, -s01 / det, s00 / det
         r0, r1 = resid
         a0, a1 = x00 * r0 + x01 * r1, x01 * r0 + x11 * r1
         t00, t01 = s00 * x00 + s01 * x01, s00 * x01 + s01 * x11  # S X
         t10, t11 = s01 * x00 + s11 * x01, s01 * x01 + s11 * x11
         w01 = 2.0 * x01 - (x00 * t01 + x01 * t11)
-        return (r0 * a0 + r1 * a1, [a0, a1],
-                [[2.0 * x00 - (x00 * t00 + x01 * t10), w01],
-                 [w01, 2.0 * x11 - (x01 * t01 + x11 * t11)]])
+        return (r0 * a0 + r1 * a1,
+                [a0, a1, 2.0 * x00 - (x00 * t00 + x01 * t10), w01,
+                 w01, 2.0 * x11 - (x01 * t01 + x11 * t11)])
     if k == 1:
         s00 = m[0][0] + r_diag[0]
         if not s00 > 0.0:
-            return math.nan, [], []
+            return math.nan, []
         x00 = 1.0 / s00
         a0 = x00 * resid[0]
-        return resid[0] * a0, [a0], [[2.0 * x00 - x00 * s00 * x00]]
+        return resid[0] * a0, [a0, 2.0 * x00 - x00 * s00 * x00]
     raise ValueError(f"sym_weights takes 1 to 3 rows, not {k}")
 
 
@@ -253,9 +261,9 @@ def nis3_sym(xi: tuple[float, ...], r0: float, r1: float, r2: float) -> float:
 
 
 def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
-                xi: tuple[float, ...]) -> list[list[float]]:
-    """The Joseph weight ``W = 2 X - X S X`` (3 rows of 3) of a symmetric 3x3 S and its
-    computed symmetric inverse X (both as upper triangles; :func:`joseph_gain_block`)."""
+                xi: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+    """The Joseph weight ``W = 2 X - X S X`` of a symmetric 3x3 S and its computed
+    symmetric inverse X, all three as upper triangles (:func:`joseph_gain_block`)."""
     x00, x01, x02, x11, x12, x22 = xi
     # T = S X
     t00 = s00 * x00 + s01 * x01 + s02 * x02
@@ -273,7 +281,7 @@ def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22:
     w11 = 2.0 * x11 - (x01 * t01 + x11 * t11 + x12 * t21)
     w12 = 2.0 * x12 - (x01 * t02 + x11 * t12 + x12 * t22)
     w22 = 2.0 * x22 - (x02 * t02 + x12 * t12 + x22 * t22)
-    return [[w00, w01, w02], [w01, w11, w12], [w02, w12, w22]]
+    return w00, w01, w02, w11, w12, w22
 
 
 def nis3_plus(m: list[list[float]], var: float, r: list[float]
