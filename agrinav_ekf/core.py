@@ -28,7 +28,7 @@ from agrinav_ekf.update import (
     ensure_pd,
     inv3_sym,
     joseph_update_rows,
-    nis3_sym,
+    nis3_var,
     weight3_sym,
 )
 
@@ -218,6 +218,7 @@ class EkfCore:
         # wheel slip: running radar/wheel ratio (None until a pair has been seen)
         self.wheel_scale: float | None = None
         self._slip_t_s = -math.inf
+        self._slip_dt, self._slip_a = math.nan, 1.0  # last interval and its smoothing weight
         self._last_wheel_mps: float | None = None
         # radar/wheel scale learned from the GPS speed over ground
         self.speed_scale = 1.0
@@ -412,8 +413,11 @@ class EkfCore:
             self.wheel_scale = ratio
         else:
             dt = self.t_s - self._slip_t_s
-            a = 1.0 - math.exp(-dt / cfg.wheel_slip_tau_s) if cfg.wheel_slip_tau_s > 0 else 1.0
-            self.wheel_scale += a * (ratio - self.wheel_scale)
+            if dt != self._slip_dt:  # the pairs come at a fixed rate: one exp per rate
+                tau = cfg.wheel_slip_tau_s
+                self._slip_dt = dt
+                self._slip_a = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
+            self.wheel_scale += self._slip_a * (ratio - self.wheel_scale)
         self._slip_t_s = self.t_s
 
     def _wheel_corrected(self, wheel_mps: float) -> tuple[float, float]:
@@ -452,29 +456,38 @@ class EkfCore:
                                                 pitch_rad)
         hb = np.array(rows)  # H is zero outside the v and psi columns
         hp = hb.dot(p[SPEED_COLS])  # H P
-        (m0, m1, m2), (_, m4, m5), (_, _, m8) = hp[:, SPEED_COLS].dot(hb.T).tolist()
+        # M = H P H^T (upper triangle) from H P's v, psi columns: scalar math is cheaper
+        # than two more numpy calls
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = hp[:, SPEED_COLS].tolist()
+        (h0, h1, h2, h3), (k0, k1, k2, k3), (l0, l1, l2, l3) = rows
+        m0 = a0 * h0 + a1 * h1 + a2 * h2 + a3 * h3
+        m1 = a0 * k0 + a1 * k1 + a2 * k2 + a3 * k3
+        m2 = a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3
+        m4 = b0 * k0 + b1 * k1 + b2 * k2 + b3 * k3
+        m5 = b0 * l0 + b1 * l1 + b2 * l2 + b3 * l3
+        m8 = c0 * l0 + c1 * l1 + c2 * l2 + c3 * l3
         gate = self.gate_speed
         ok_w = ok_r = False
         if wheel_mps is not None:
             wheel_mps, vw = self._wheel_corrected(wheel_mps)
             rw0 = wheel_mps - z0
-            xi_w = inv3_sym(m0 + vw, m1, m2, m4 + vw, m5, m8 + vw)  # H P H^T + R, inverted
-            ok_w = xi_w is not None and nis3_sym(xi_w, rw0, -z1, -z2) <= gate
+            ok_w = nis3_var(m0, m1, m2, m4, m5, m8, vw, rw0, -z1, -z2) <= gate  # NaN: False
         if radar_mps is not None:
             vr = self.var_radar
             rr0 = radar_mps * self.speed_scale - z0
-            xi_r = inv3_sym(m0 + vr, m1, m2, m4 + vr, m5, m8 + vr)
-            ok_r = xi_r is not None and nis3_sym(xi_r, rr0, -z1, -z2) <= gate
+            ok_r = nis3_var(m0, m1, m2, m4, m5, m8, vr, rr0, -z1, -z2) <= gate
         if ok_w and ok_r:
             iw, ir = 1.0 / vw, 1.0 / vr
             var = 1.0 / (iw + ir)
             r0 = (iw * rw0 + ir * rr0) * var
-            xi = inv3_sym(m0 + var, m1, m2, m4 + var, m5, m8 + var)
         elif ok_w:
-            r0, xi, var = rw0, xi_w, vw
+            r0, var = rw0, vw
         elif ok_r:
-            r0, xi, var = rr0, xi_r, vr
-        if ok_w or ok_r:
+            r0, var = rr0, vr
+        xi = inv3_sym(m0 + var, m1, m2, m4 + var, m5, m8 + var) if ok_w or ok_r else None
+        if xi is None:  # nothing passed, or the fused S is not PD: nothing is used
+            ok_w = ok_r = False
+        else:
             x00, x01, x02, x11, x12, x22 = xi
             # joseph_apply, inlined: [S^-1 resid; W] in one array, (H P)^T times it
             w00, w01, w02, w11, w12, w22 = weight3_sym(m0 + var, m1, m2, m4 + var, m5,
@@ -491,12 +504,12 @@ class EkfCore:
             n = self._n_updates = self._n_updates + 1  # _after_update, inlined
             if n % 64 == 0 or not p.item(0) > 0:
                 self.p = ensure_pd(p)
-        acc, rej = self.counts.accepted, self.counts.rejected
+        counts = self.counts
         if wheel_mps is not None:
-            t = acc if ok_w else rej
+            t = counts.accepted if ok_w else counts.rejected
             t["wheel"] = t.get("wheel", 0) + 1
         if radar_mps is not None:
-            t = acc if ok_r else rej
+            t = counts.accepted if ok_r else counts.rejected
             t["radar"] = t.get("radar", 0) + 1
             if ok_r:
                 self._observe_slip(self._last_wheel_mps, radar_mps)
