@@ -272,13 +272,6 @@ def nis3_var(s00: float, s01: float, s02: float, s11: float, s12: float, s22: fl
             + 2.0 * (c1 * r0 * r1 + c2 * r0 * r2 + (s01 * s02 - s00 * s12) * r1 * r2)) / det
 
 
-def nis3_sym(xi: tuple[float, ...], r0: float, r1: float, r2: float) -> float:
-    """``r^T X r`` for the symmetric 3x3 X given as its upper triangle (:func:`inv3_sym`)."""
-    x00, x01, x02, x11, x12, x22 = xi
-    return (x00 * r0 * r0 + x11 * r1 * r1 + x22 * r2 * r2
-            + 2.0 * (x01 * r0 * r1 + x02 * r0 * r2 + x12 * r1 * r2))
-
-
 def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
                 xi: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
     """The Joseph weight ``W = 2 X - X S X`` of a symmetric 3x3 S and its computed
@@ -303,30 +296,6 @@ def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22:
     return w00, w01, w02, w11, w12, w22
 
 
-def nis3_plus(m: list[list[float]], var: float, r: list[float]
-              ) -> tuple[float, list[list[float]]]:
-    """``r^T S^-1 r`` and ``S^-1`` for ``S = m + var I``, with ``m`` 3x3 and ``r`` 3 given as
-    Python lists (scalar math: cheaper than any numpy call at this size); NaN when S is not
-    positive definite, so that the update is rejected whatever the gate."""
-    (a, b, c), (d, e, f), (g, h, i) = m
-    a += var
-    e += var
-    i += var
-    ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * ca + b * cb + c * cc
-    if not (det > 0.0 and a > 0.0 and a * e > b * d):  # S not positive definite, or NaN
-        return math.nan, [[math.nan] * 3 for _ in range(3)]
-    inv = [[ca / det, (c * h - b * i) / det, (b * f - c * e) / det],
-           [cb / det, (a * i - c * g) / det, (c * d - a * f) / det],
-           [cc / det, (b * g - a * h) / det, (a * e - b * d) / det]]
-    r0, r1, r2 = r
-    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inv
-    nis = (r0 * (i00 * r0 + i01 * r1 + i02 * r2) + r1 * (i10 * r0 + i11 * r1 + i12 * r2)
-           + r2 * (i20 * r0 + i21 * r1 + i22 * r2))
-    return nis, inv
-
-
-@lru_cache(maxsize=8)
 def _eye(n: int) -> np.ndarray:
     e = np.eye(n)
     e.flags.writeable = False

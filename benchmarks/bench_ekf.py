@@ -3,8 +3,8 @@
 Run by hand: ``.venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s S]``.
 
 1. ``parallel-ii`` simulated for an hour (100 Hz IMU, 1 Hz GPS, 10 Hz wheel and radar),
-   preprocessed by the front end; ``EkfBackend().run`` timed (best of ``--repeat``, wall
-   and CPU time), and ``EkfBackend(smooth=True).run`` (forward pass + RTS).
+   preprocessed by the front end; ``EkfBackend().run`` and ``EkfBackend(smooth=True).run``
+   (forward pass + RTS) timed, each the best of ``--repeat`` runs, wall and CPU time.
 2. The peer: the same 13-state model run through filterpy's ``ExtendedKalmanFilter`` the
    way that library is used, one predict per IMU sample (F and Q of that 10 ms step from
    ``agrinav_ekf.model``, P = F P F^T + Q inside filterpy) and ``update`` for every wheel,
@@ -45,8 +45,10 @@ from agrinav_ekf.model import (  # noqa: E402
 )
 
 
-def filterpy_peer(stream, span_s: float) -> tuple[float, float, np.ndarray, np.ndarray]:
-    """Wall time (s), the span run (s), and output times/positions of the filterpy run."""
+def filterpy_peer(stream, span_s: float
+                  ) -> tuple[float, float, float, np.ndarray, np.ndarray]:
+    """Wall and CPU time (s), the span run (s), and output times/positions of the filterpy
+    run."""
     from filterpy.kalman import ExtendedKalmanFilter
 
     cfg = EkfConfig()
@@ -91,7 +93,7 @@ def filterpy_peer(stream, span_s: float) -> tuple[float, float, np.ndarray, np.n
 
     kf.predict_x = predict_x
     out_t, out_p = [], []
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     e = 0
     for k in range(t_imu.size):  # filterpy's usage: one predict per IMU sample
         while e < len(ev) and ev_step[e] == k - 1:
@@ -124,8 +126,8 @@ def filterpy_peer(stream, span_s: float) -> tuple[float, float, np.ndarray, np.n
         if k % 10 == 0:
             out_t.append(t_imu[k] + dt[k])
             out_p.append(kf.x[:3].copy())
-    wall = time.perf_counter() - start
-    return wall, float(t_imu[-1] - t_imu[0]), np.array(out_t), np.array(out_p)
+    wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    return wall, cpu, float(t_imu[-1] - t_imu[0]), np.array(out_t), np.array(out_p)
 
 
 def numpy_predict_loop(n: int) -> float:
@@ -159,27 +161,32 @@ def main() -> None:
           f"{len(stream.gps_pos)} fixes, {len(stream.wheel)} wheel, {len(stream.radar)} radar")
 
     load0 = os.getloadavg()
-    walls, cpus = [], []
-    traj = None
-    for _ in range(max(args.repeat, 1)):
-        t, c = time.perf_counter(), time.process_time()
-        traj = EkfBackend().run(stream)
-        walls.append(time.perf_counter() - t)
-        cpus.append(time.process_time() - c)
-    ours, ours_cpu = min(walls), min(cpus)
-    span = float(traj.t_s[-1] - traj.t_s[0])
-    rtf = span / ours
-    print(f"agrinav_ekf batch: {ours:.2f} s for {span:.0f} s -> {rtf:,.0f}x real time "
-          f"(CPU {ours_cpu:.2f} s -> {span / ours_cpu:,.0f}x; {len(traj)} estimates at 10 Hz; "
-          f"runs: {', '.join(f'{w:.2f}' for w in walls)} s)")
-    t = time.perf_counter()
-    EkfBackend(smooth=True).run(stream)
-    ws = time.perf_counter() - t
-    rtf_s = span / ws
-    print(f"agrinav_ekf batch + RTS: {ws:.2f} s -> {rtf_s:,.0f}x real time")
+    span, batch_traj = 0.0, None
+    timings = {}
+    for smooth in (False, True):
+        walls, cpus = [], []
+        for _ in range(max(args.repeat, 1)):
+            t, c = time.perf_counter(), time.process_time()
+            traj = EkfBackend(smooth=smooth).run(stream)
+            walls.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
+        timings[smooth] = (min(walls), min(cpus), walls)
+        if not smooth:
+            span = float(traj.t_s[-1] - traj.t_s[0])
+            batch_traj = traj
+    traj = batch_traj
+    for smooth, name in ((False, "agrinav_ekf batch"), (True, "agrinav_ekf batch + RTS")):
+        w, c, ws = timings[smooth]
+        print(f"{name}: {w:.2f} s wall for {span:.0f} s -> {span / w:,.0f}x real time "
+              f"(CPU {c:.2f} s -> {span / c:,.0f}x; best of "
+              f"{', '.join(f'{v:.2f}' for v in ws)} s)")
+    print(f"  {len(traj)} estimates at 10 Hz")
+    ours, ours_cpu = timings[False][0], timings[False][1]
+    rtf, rtf_cpu = span / ours, span / ours_cpu
+    rtf_s, rtf_s_cpu = span / timings[True][0], span / timings[True][1]
 
-    peer_wall, peer_span, pt, pp = filterpy_peer(stream, args.peer_s)
-    peer_rtf = peer_span / peer_wall
+    peer_wall, peer_cpu, peer_span, pt, pp = filterpy_peer(stream, args.peer_s)
+    peer_rtf, peer_rtf_cpu = peer_span / peer_wall, peer_span / max(peer_cpu, 1e-9)
     n_pred = int(round(peer_span * 100))
     print(f"filterpy ExtendedKalmanFilter, same model: {peer_wall:.2f} s for {peer_span:.0f} s "
           f"-> {peer_rtf:,.0f}x real time ({peer_wall / n_pred * 1e6:.1f} us per IMU sample "
@@ -190,19 +197,28 @@ def main() -> None:
     print(f"  agreement with agrinav_ekf over that span: median {np.median(d):.2f} m, "
           f"95% {np.quantile(d, 0.95):.2f} m (filterpy run has no gating and no course rows)")
     n = 20000
+    c = time.process_time()
     wl = numpy_predict_loop(n)
-    np_rtf = 1.0 / (wl / n * 100)
+    wl_cpu = time.process_time() - c
+    np_rtf, np_rtf_cpu = 1.0 / (wl / n * 100), 1.0 / (wl_cpu / n * 100)
     print(f"plain numpy 13-state predict loop: {wl / n * 1e6:.1f} us per predict -> "
           f"{np_rtf:,.0f}x real time at 100 Hz (predict only)")
     load1 = os.getloadavg()
     print()
-    print(f"{'':34s}{'x real time':>12s}{'vs filterpy':>13s}{'vs numpy loop':>15s}")
-    for name, f in (("agrinav_ekf batch", rtf), ("agrinav_ekf batch + RTS", rtf_s),
-                    ("filterpy EKF (same model)", peer_rtf), ("numpy predict loop", np_rtf)):
-        print(f"{name:34s}{f:12,.0f}{f / peer_rtf:12.1f}x{f / np_rtf:14.1f}x")
-    print(f"target >= 1000x real time for the batch EKF: "
-          f"{'met' if rtf >= 1000 else 'NOT met'} on this machine now (load average "
-          f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end, {os.cpu_count()} cores)")
+    print(f"{'':30s}{'x real time':>12s}{'(CPU)':>8s}{'vs filterpy':>13s}"
+          f"{'vs numpy loop':>15s}")
+    for name, f, fc in (("agrinav_ekf batch", rtf, rtf_cpu),
+                        ("agrinav_ekf batch + RTS", rtf_s, rtf_s_cpu),
+                        ("filterpy EKF (same model)", peer_rtf, peer_rtf_cpu),
+                        ("numpy predict loop", np_rtf, np_rtf_cpu)):
+        print(f"{name:30s}{f:12,.0f}{fc:8,.0f}{f / peer_rtf:12.1f}x{f / np_rtf:14.2f}x")
+    print("(ratios on wall time; CPU time = time.process_time, less affected by other load)")
+    print(f"issue 4 target >= 1000x real time for the batch EKF: "
+          f"{'met' if rtf >= 1000 else 'NOT met'} (wall), "
+          f"{'met' if rtf_cpu >= 1000 else 'NOT met'} (CPU); >= 1500x (CPU <= 2.4 s per "
+          f"hour): {'met' if rtf_cpu >= 1500 else 'NOT met'} ({ours_cpu * 3600 / span:.2f} "
+          f"s CPU per hour); load average {load0[0]:.2f} at the start, {load1[0]:.2f} at "
+          f"the end, {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
