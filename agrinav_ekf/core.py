@@ -26,10 +26,9 @@ from agrinav_ekf.model import (
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    inv3_sym,
+    joseph3_weights,
     joseph_update_rows,
     nis3_var,
-    weight3_sym,
 )
 
 _C0 = SPEED_COLS.start
@@ -484,17 +483,13 @@ class EkfCore:
             r0, var = rw0, vw
         elif ok_r:
             r0, var = rr0, vr
-        xi = inv3_sym(m0 + var, m1, m2, m4 + var, m5, m8 + var) if ok_w or ok_r else None
-        if xi is None:  # nothing passed, or the fused S is not PD: nothing is used
+        a_w = (joseph3_weights(m0 + var, m1, m2, m4 + var, m5, m8 + var, r0, -z1, -z2)
+               if ok_w or ok_r else None)
+        if a_w is None:  # nothing passed, or the fused S is not PD: nothing is used
             ok_w = ok_r = False
         else:
-            x00, x01, x02, x11, x12, x22 = xi
             # joseph_apply, inlined: [S^-1 resid; W] in one array, (H P)^T times it
-            w00, w01, w02, w11, w12, w22 = weight3_sym(m0 + var, m1, m2, m4 + var, m5,
-                                                       m8 + var, xi)
-            g = np.array([x00 * r0 - x01 * z1 - x02 * z2, x01 * r0 - x11 * z1 - x12 * z2,
-                          x02 * r0 - x12 * z1 - x22 * z2, w00, w01, w02, w01, w11, w12,
-                          w02, w12, w22]).reshape(4, 3).dot(hp)
+            g = np.array(a_w).reshape(4, 3).dot(hp)
             x = self.x + g[0]
             v = x.item(PSI)
             if not -math.pi <= v < math.pi:

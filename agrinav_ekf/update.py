@@ -201,19 +201,12 @@ def sym_weights(m: list[list[float]], r_diag: list[float], resid: list[float]
     k = len(r_diag)
     if k == 3:
         s0, s1, s2 = m
-        s00, s01, s02 = s0[0] + r_diag[0], s0[1], s0[2]
-        s11, s12, s22 = s1[1] + r_diag[1], s1[2], s2[2] + r_diag[2]
-        xi = inv3_sym(s00, s01, s02, s11, s12, s22)
-        if xi is None:
-            return math.nan, []
         r0, r1, r2 = resid
-        x00, x01, x02, x11, x12, x22 = xi
-        a0 = x00 * r0 + x01 * r1 + x02 * r2
-        a1 = x01 * r0 + x11 * r1 + x12 * r2
-        a2 = x02 * r0 + x12 * r1 + x22 * r2
-        w00, w01, w02, w11, w12, w22 = weight3_sym(s00, s01, s02, s11, s12, s22, xi)
-        return (r0 * a0 + r1 * a1 + r2 * a2,
-                [a0, a1, a2, w00, w01, w02, w01, w11, w12, w02, w12, w22])
+        a_w = joseph3_weights(s0[0] + r_diag[0], s0[1], s0[2], s1[1] + r_diag[1], s1[2],
+                              s2[2] + r_diag[2], r0, r1, r2)
+        if a_w is None:
+            return math.nan, []
+        return r0 * a_w[0] + r1 * a_w[1] + r2 * a_w[2], a_w
     if k == 2:
         s00, s01, s11 = m[0][0] + r_diag[0], m[0][1], m[1][1] + r_diag[1]
         det = s00 * s11 - s01 * s01
@@ -238,21 +231,6 @@ def sym_weights(m: list[list[float]], r_diag: list[float], resid: list[float]
     raise ValueError(f"sym_weights takes 1 to 3 rows, not {k}")
 
 
-def inv3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float
-             ) -> tuple[float, float, float, float, float, float] | None:
-    """Inverse of the symmetric 3x3 ``[[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]]``
-    as its upper triangle (x00, x01, x02, x11, x12, x22), by cofactors; None when the
-    matrix is not positive definite (or NaN)."""
-    c0 = s11 * s22 - s12 * s12
-    c1 = s02 * s12 - s01 * s22
-    c2 = s01 * s12 - s02 * s11
-    det = s00 * c0 + s01 * c1 + s02 * c2
-    if not (det > 0.0 and s00 > 0.0 and s00 * s11 > s01 * s01):
-        return None
-    return (c0 / det, c1 / det, c2 / det, (s00 * s22 - s02 * s02) / det,
-            (s01 * s02 - s00 * s12) / det, (s00 * s11 - s01 * s01) / det)
-
-
 def nis3_var(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
              var: float, r0: float, r1: float, r2: float) -> float:
     """``r^T S^-1 r`` for ``S = M + var I`` (M symmetric 3x3 as its upper triangle, ``var``
@@ -272,11 +250,21 @@ def nis3_var(s00: float, s01: float, s02: float, s11: float, s12: float, s22: fl
             + 2.0 * (c1 * r0 * r1 + c2 * r0 * r2 + (s01 * s02 - s00 * s12) * r1 * r2)) / det
 
 
-def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
-                xi: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
-    """The Joseph weight ``W = 2 X - X S X`` of a symmetric 3x3 S and its computed
-    symmetric inverse X, all three as upper triangles (:func:`joseph_gain_block`)."""
-    x00, x01, x02, x11, x12, x22 = xi
+def joseph3_weights(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
+                    r0: float, r1: float, r2: float) -> list[float] | None:
+    """For the symmetric 3x3 ``S = [[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]]``
+    and a residual ``r``: ``a = X r`` then the Joseph weight ``W = 2 X - X S X`` row by
+    row (12 floats, :func:`joseph_apply`), X the inverse by cofactors; None when S is not
+    positive definite (or NaN). Scalar math on Python floats, one call."""
+    c0 = s11 * s22 - s12 * s12
+    c1 = s02 * s12 - s01 * s22
+    c2 = s01 * s12 - s02 * s11
+    c8 = s00 * s11 - s01 * s01
+    det = s00 * c0 + s01 * c1 + s02 * c2
+    if not (det > 0.0 and s00 > 0.0 and c8 > 0.0):
+        return None
+    x00, x01, x02 = c0 / det, c1 / det, c2 / det
+    x11, x12, x22 = (s00 * s22 - s02 * s02) / det, (s01 * s02 - s00 * s12) / det, c8 / det
     # T = S X
     t00 = s00 * x00 + s01 * x01 + s02 * x02
     t01 = s00 * x01 + s01 * x11 + s02 * x12
@@ -287,15 +275,17 @@ def weight3_sym(s00: float, s01: float, s02: float, s11: float, s12: float, s22:
     t20 = s02 * x00 + s12 * x01 + s22 * x02
     t21 = s02 * x01 + s12 * x11 + s22 * x12
     t22 = s02 * x02 + s12 * x12 + s22 * x22
-    w00 = 2.0 * x00 - (x00 * t00 + x01 * t10 + x02 * t20)
     w01 = 2.0 * x01 - (x00 * t01 + x01 * t11 + x02 * t21)
     w02 = 2.0 * x02 - (x00 * t02 + x01 * t12 + x02 * t22)
-    w11 = 2.0 * x11 - (x01 * t01 + x11 * t11 + x12 * t21)
     w12 = 2.0 * x12 - (x01 * t02 + x11 * t12 + x12 * t22)
-    w22 = 2.0 * x22 - (x02 * t02 + x12 * t12 + x22 * t22)
-    return w00, w01, w02, w11, w12, w22
+    return [x00 * r0 + x01 * r1 + x02 * r2, x01 * r0 + x11 * r1 + x12 * r2,
+            x02 * r0 + x12 * r1 + x22 * r2,
+            2.0 * x00 - (x00 * t00 + x01 * t10 + x02 * t20), w01, w02,
+            w01, 2.0 * x11 - (x01 * t01 + x11 * t11 + x12 * t21), w12,
+            w02, w12, 2.0 * x22 - (x02 * t02 + x12 * t12 + x22 * t22)]
 
 
+@lru_cache(maxsize=8)
 def _eye(n: int) -> np.ndarray:
     e = np.eye(n)
     e.flags.writeable = False
