@@ -69,8 +69,9 @@ def joseph_update(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h: np.ndarray
     Joseph form ``(I - K H) P (I - K H)^T + K R K^T``; the heading is wrapped. ``pht``
     (``P H^T``) and ``s`` (``H P H^T + R``) may be passed when the caller has them.
 
-    The plain dense form: the filter runs :func:`joseph_update_block` (the same update with
-    the zero columns of H left out), which the tests check against this.
+    The plain dense form: the filter runs :func:`joseph_update_rows` (the same update with
+    the zero columns of H left out and the Joseph product expanded, see
+    :func:`joseph_gain_block`), which the tests check against this.
     """
     if pht is None:
         pht = p @ h.T
