@@ -296,6 +296,7 @@ class SegmentModel:
         self.q_pos, self.q_vel, self.q_psi = q_pos, q_vel, q_psi
         self.disc = ColoredDiscretizer(layout.colored, exact_colored)
         self._cache: dict[int, tuple] = {}
+        self._last_t_s, self._last = math.nan, ()  # the last length step() used
 
     def templates(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(F with zero heading column, Q without the heading terms, the colored block's
@@ -331,7 +332,11 @@ class SegmentModel:
         ``dv_mps``, ``dp_m``: 3 numbers each (lists are fastest); ``wrap``: the end heading
         wrapped to [-pi, pi). The returned F is a cached
         array that the next call for the same segment length overwrites: use it at once."""
-        f0, q0, phi_d, rows = self._templates(t_s)
+        if t_s == self._last_t_s:  # the common case: the same segment length as before
+            f0, q0, phi_d, rows = self._last
+        else:
+            f0, q0, phi_d, rows = self._last = self._templates(t_s)
+            self._last_t_s = t_s
         xl = x.tolist()  # scalar math on Python floats: cheaper than numpy at 13 values
         c, s = math.cos(xl[PSI]), math.sin(xl[PSI])
         dp0, dp1, dp2 = dp_m
