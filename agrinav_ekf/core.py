@@ -26,9 +26,9 @@ from agrinav_ekf.model import (
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    joseph_gain_block,
-    joseph_update_block,
-    nis3_plus,
+    joseph3_weights,
+    joseph_update_rows,
+    nis3_var,
 )
 
 _C0 = SPEED_COLS.start
@@ -212,10 +212,12 @@ class EkfCore:
                                      config.colored_exact_phi)
         c = config
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
+        self._r_vel_diag = [c.r_gps_vel_mps**2] * 2
         self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
         # wheel slip: running radar/wheel ratio (None until a pair has been seen)
         self.wheel_scale: float | None = None
         self._slip_t_s = -math.inf
+        self._slip_dt, self._slip_a = math.nan, 1.0  # last interval and its smoothing weight
         self._last_wheel_mps: float | None = None
         # radar/wheel scale learned from the GPS speed over ground
         self.speed_scale = 1.0
@@ -232,8 +234,7 @@ class EkfCore:
         (:class:`~agrinav_ekf.model.Increments` of one segment)."""
         t_s = float(t_s)  # Python floats: numpy scalars make the scalar math below slower
         x0 = self.x
-        x, f, q0 = self.segments.step(x0, t_s, float(dpsi_rad), dv_mps, dp_m)
-        x[PSI] = (x.item(PSI) + math.pi) % (2.0 * math.pi) - math.pi
+        x, f, q0 = self.segments.step(x0, t_s, float(dpsi_rad), dv_mps, dp_m, True)
         self.x = x
         p = self.p
         # the start half of the heading noise (and any extra, all at the start)
@@ -267,23 +268,50 @@ class EkfCore:
             q[1, 1] += dq
         return f, q
 
+    def segment_models(self, x: np.ndarray, t_s: np.ndarray, dv_mps: np.ndarray,
+                       dp_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`segment_model` for K segments at once: start states ``x`` (K, n), lengths
+        ``t_s`` (K,) s, increments ``dv_mps``, ``dp_m`` (K, 3); returns F and Q (K, n, n),
+        the same numbers (the same cached templates, the same heading terms)."""
+        t_s = np.asarray(t_s, dtype=float)
+        keys = np.floor(t_s * 1e7 + 0.5).astype(np.int64)  # SegmentModel's length buckets
+        _, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+        tmpl = [self.segments.templates(float(t_s[i])) for i in first]
+        f = np.stack([tp[0] for tp in tmpl])[inv]  # a fresh (K, n, n) copy
+        q = np.stack([tp[1] for tp in tmpl])[inv]
+        psi = x[:, PSI]
+        c, s = np.cos(psi), np.sin(psi)
+        dp0, dp1, dv0, dv1 = dp_m[:, 0], dp_m[:, 1], dv_mps[:, 0], dv_mps[:, 1]
+        f[:, 0, PSI], f[:, 1, PSI] = -s * dp0 - c * dp1, c * dp0 - s * dp1
+        f[:, 3, PSI], f[:, 4, PSI] = -s * dv0 - c * dv1, c * dv0 - s * dv1
+        g = f[:, :, PSI]
+        q += ((0.5 * self.q_psi + self.q_psi_extra) * t_s)[:, None, None] * (
+            g[:, :, None] * g[:, None, :])
+        if self.q_pos_speed:  # as in predict
+            dq = self.q_pos_speed * (x[:, 3] ** 2 + x[:, 4] ** 2) * t_s
+            q[:, 0, 0] += dq
+            q[:, 1, 1] += dq
+        return f, q
+
     # ---------------------------------------------------------------- updates
-    def _apply(self, kind: str, resid: np.ndarray, h: np.ndarray, r: np.ndarray,
+    def _apply(self, kind: str, resid: list[float], h: np.ndarray, r_diag: list[float],
                gate: float, c0: int = 0) -> bool:
-        """Gate and update (:func:`joseph_update_block`); ``h`` (m, w) holds the Jacobian's
-        columns ``c0 : c0 + w`` (zero elsewhere), ``r`` (m, m) the noise."""
-        res = joseph_update_block(self.x, self.p, resid, h, c0, r, gate)
-        if not res.accepted:
-            self.counts.bump("rejected", kind)
+        """Gate and update (:func:`joseph_update_rows`); ``resid`` m floats, ``h`` (m, w) the
+        Jacobian's columns ``c0 : c0 + w`` (zero elsewhere), ``r_diag`` the m noise
+        variances (diagonal R)."""
+        x, p, _ = joseph_update_rows(self.x, self.p, resid, h, c0, r_diag, gate)
+        t = self.counts.rejected if x is None else self.counts.accepted
+        t[kind] = t.get(kind, 0) + 1
+        if x is None:
             return False
-        self.x, self.p = res.x, res.p
-        self.counts.bump("accepted", kind)
+        self.x, self.p = x, p
         self._after_update()
         return True
 
     def _after_update(self) -> None:
+        # symmetrize and check every 64 updates (and at once if P[0, 0] is lost)
         self._n_updates += 1
-        if self._n_updates % 64 == 0 or not self.p[0, 0] > 0:
+        if self._n_updates % 64 == 0 or not self.p.item(0) > 0:
             self.p = ensure_pd(self.p)
 
     def gps_position(self, pos_enu_m: np.ndarray, hdop: float, vdop: float, age_s: float,
@@ -295,17 +323,19 @@ class EkfCore:
         grow = 1.0 + cfg.stale_sigma_growth_per_s * max(age_s, 0.0) if age_s == age_s else 1.0
         sh = hdop * cfg.r_pos_per_hdop_m * grow
         sv = vdop * cfg.r_alt_per_vdop_m * grow
-        r = np.diag([sh * sh, sh * sh, sv * sv])
         # h_gps_position, with the constant part of H built once
         x = self.x
         off, dpsi = antenna_offset(x.item(PSI), roll_rad, pitch_rad, self._lever_l)
         h = self._h_pos.copy()
-        z_pred = h.dot(x) + off
+        z_pred = h.dot(x)
         h[0, PSI], h[1, PSI] = dpsi
         gate = self.gate_pos
         if self.gps_rejects >= cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # many in a row: the filter drifted, not the receiver
-        ok = self._apply("gps_position", pos_enu_m - z_pred, h, r, gate)
+        (z0, z1, z2), (o0, o1, o2) = z_pred.tolist(), off
+        p0, p1, p2 = np.asarray(pos_enu_m, dtype=float).tolist()
+        ok = self._apply("gps_position", [p0 - (z0 + o0), p1 - (z1 + o1), p2 - (z2 + o2)],
+                         h, [sh * sh, sh * sh, sv * sv], gate)
         if ok:
             self.last_gps_s = self.t_s
             self.gps_rejects = 0
@@ -325,8 +355,8 @@ class EkfCore:
             zp, rows = gps_velocity_rows(v0, v1, psi, ddx, ddy)
             self._learn_speed_scale(speed_mps, math.hypot(zp[0], zp[1]))
             ve, vn = np.asarray(vel_en_mps, dtype=float).tolist()
-            self._apply("gps_velocity", np.array([ve - zp[0], vn - zp[1]]), np.array(rows),
-                        self.r_vel, self.gate_vel, _C0)
+            self._apply("gps_velocity", [ve - zp[0], vn - zp[1]], np.array(rows),
+                        self._r_vel_diag, self.gate_vel, _C0)
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
             return
         _, _, _, v0, v1, _, psi = self.x[:NAV].tolist()
@@ -346,12 +376,12 @@ class EkfCore:
         """Heading ``z`` (rad) against the predictions ``zs`` (rad) with Jacobian rows over
         :data:`SPEED_COLS` and noise ``var`` (rad^2) each; residuals wrapped."""
         m = len(zs)
-        resid = np.array([(z - zp + math.pi) % (2.0 * math.pi) - math.pi for zp in zs])
+        resid = [(z - zp + math.pi) % (2.0 * math.pi) - math.pi for zp in zs]
         gate = chi2_gate(self.cfg.gate_heading, m)
         n_rej = self.heading_rejects.get(kind, 0)
         if n_rej >= self.cfg.gps_max_consecutive_rejects:
             gate = float("inf")  # a run of rejections: the filter's heading is what is off
-        ok = self._apply(kind, resid, np.array(rows), np.diag([var] * m), gate, _C0)
+        ok = self._apply(kind, resid, np.array(rows), [var] * m, gate, _C0)
         self.heading_rejects[kind] = 0 if ok else n_rej + 1
 
     def _learn_speed_scale(self, gps_speed_mps: float, predicted_speed_mps: float) -> None:
@@ -382,8 +412,11 @@ class EkfCore:
             self.wheel_scale = ratio
         else:
             dt = self.t_s - self._slip_t_s
-            a = 1.0 - math.exp(-dt / cfg.wheel_slip_tau_s) if cfg.wheel_slip_tau_s > 0 else 1.0
-            self.wheel_scale += a * (ratio - self.wheel_scale)
+            if dt != self._slip_dt:  # the pairs come at a fixed rate: one exp per rate
+                tau = cfg.wheel_slip_tau_s
+                self._slip_dt = dt
+                self._slip_a = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
+            self.wheel_scale += self._slip_a * (ratio - self.wheel_scale)
         self._slip_t_s = self.t_s
 
     def _wheel_corrected(self, wheel_mps: float) -> tuple[float, float]:
@@ -417,42 +450,61 @@ class EkfCore:
         # the filter's hottest path (10 pairs per simulated second): scalar math on Python
         # floats, and numpy only on (3, n) blocks, where the call overhead is the cost
         p = self.p
-        _, _, _, v0, v1, v2, psi = self.x[:NAV].tolist()
-        (z0, z1, z2), rows = forward_speed_rows(v0, v1, v2, psi, roll_rad, pitch_rad)
+        xl = self.x.tolist()
+        (z0, z1, z2), rows = forward_speed_rows(xl[3], xl[4], xl[5], xl[PSI], roll_rad,
+                                                pitch_rad)
         hb = np.array(rows)  # H is zero outside the v and psi columns
         hp = hb.dot(p[SPEED_COLS])  # H P
-        m = hp[:, SPEED_COLS].dot(hb.T).tolist()  # H P H^T
+        # M = H P H^T (upper triangle) from H P's v, psi columns: scalar math is cheaper
+        # than two more numpy calls
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = hp[:, SPEED_COLS].tolist()
+        (h0, h1, h2, h3), (k0, k1, k2, k3), (l0, l1, l2, l3) = rows
+        m0 = a0 * h0 + a1 * h1 + a2 * h2 + a3 * h3
+        m1 = a0 * k0 + a1 * k1 + a2 * k2 + a3 * k3
+        m2 = a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3
+        m4 = b0 * k0 + b1 * k1 + b2 * k2 + b3 * k3
+        m5 = b0 * l0 + b1 * l1 + b2 * l2 + b3 * l3
+        m8 = c0 * l0 + c1 * l1 + c2 * l2 + c3 * l3
         gate = self.gate_speed
         ok_w = ok_r = False
         if wheel_mps is not None:
             wheel_mps, vw = self._wheel_corrected(wheel_mps)
-            rw = [wheel_mps - z0, -z1, -z2]
-            nis, inv_w = nis3_plus(m, vw, rw)
-            ok_w = nis <= gate  # False for NaN
+            rw0 = wheel_mps - z0
+            ok_w = nis3_var(m0, m1, m2, m4, m5, m8, vw, rw0, -z1, -z2) <= gate  # NaN: False
         if radar_mps is not None:
             vr = self.var_radar
-            rr = [radar_mps * self.speed_scale - z0, -z1, -z2]
-            nis, inv_r = nis3_plus(m, vr, rr)
-            ok_r = nis <= gate
+            rr0 = radar_mps * self.speed_scale - z0
+            ok_r = nis3_var(m0, m1, m2, m4, m5, m8, vr, rr0, -z1, -z2) <= gate
         if ok_w and ok_r:
             iw, ir = 1.0 / vw, 1.0 / vr
             var = 1.0 / (iw + ir)
-            resid = [(iw * rw[0] + ir * rr[0]) * var, -z1, -z2]
-            _, inv = nis3_plus(m, var, resid)
+            r0 = (iw * rw0 + ir * rr0) * var
         elif ok_w:
-            resid, inv, var = rw, inv_w, vw
+            r0, var = rw0, vw
         elif ok_r:
-            resid, inv, var = rr, inv_r, vr
-        if ok_w or ok_r:
-            self.x, self.p = joseph_gain_block(self.x, p, np.array(resid), hb, _C0, hp,
-                                               np.array(inv), var)
-            self._after_update()
-        acc, rej = self.counts.accepted, self.counts.rejected
+            r0, var = rr0, vr
+        a_w = (joseph3_weights(m0 + var, m1, m2, m4 + var, m5, m8 + var, r0, -z1, -z2)
+               if ok_w or ok_r else None)
+        if a_w is None:  # nothing passed, or the fused S is not PD: nothing is used
+            ok_w = ok_r = False
+        else:
+            # joseph_apply, inlined: [S^-1 resid; W] in one array, (H P)^T times it
+            g = np.array(a_w).reshape(4, 3).dot(hp)
+            x = self.x + g[0]
+            v = x.item(PSI)
+            if not -math.pi <= v < math.pi:
+                x[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
+            self.x = x
+            p = self.p = p - hp.T.dot(g[1:])  # the Joseph form (joseph_gain_block)
+            n = self._n_updates = self._n_updates + 1  # _after_update, inlined
+            if n % 64 == 0 or not p.item(0) > 0:
+                self.p = ensure_pd(p)
+        counts = self.counts
         if wheel_mps is not None:
-            t = acc if ok_w else rej
+            t = counts.accepted if ok_w else counts.rejected
             t["wheel"] = t.get("wheel", 0) + 1
         if radar_mps is not None:
-            t = acc if ok_r else rej
+            t = counts.accepted if ok_r else counts.rejected
             t["radar"] = t.get("radar", 0) + 1
             if ok_r:
                 self._observe_slip(self._last_wheel_mps, radar_mps)
