@@ -34,7 +34,11 @@ from agrinav.preprocess.imu import (
 from agrinav.preprocess.magnetometer import heading_block
 from agrinav.preprocess.settings import PreprocessSettings, RollPitchSource
 from agrinav.preprocess.speeds import hold_previous, radar_block, wheel_block
-from agrinav.preprocess.standstill import gyro_bias_causal, standstill_mask
+from agrinav.preprocess.standstill import (
+    gyro_bias_causal,
+    lagged_still_counts,
+    standstill_mask,
+)
 from agrinav.preprocess.tally import Tally
 from agrinav.runformat import Columns, Run
 from agrinav.stream import (
@@ -239,8 +243,9 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
         still = standstill_mask(t_s, speed.moving, s, speed.confirm_s)
         if not np.any(still):
             tally.note(IMU, "no standstill: gyro and accelerometer bias not removed")
+        counts = lagged_still_counts(t_s, still, speed.lag_s)
         bias = gyro_bias_causal(t_s, w_raw, still, int(round(s.standstill_min_s / dt)),
-                                speed.lag_s)
+                                speed.lag_s, counts)
     w_t = w_raw - bias
     # light smoothing before differentiating; the raw rates are smoothed and differentiated
     # (the bias is constant, so its derivative is zero): the bias estimate switching on
@@ -298,7 +303,8 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
         cols = slice(0, 3) if np.any(unit_rows) else slice(2, 3)
         a_bias = np.zeros_like(a_lvl)
         a_bias[:, cols] = gyro_bias_causal(t_s, a_lvl[:, cols], still,
-                                           int(round(s.standstill_min_s / dt)), speed.lag_s)
+                                           int(round(s.standstill_min_s / dt)), speed.lag_s,
+                                           counts)
         a_bias[~unit_rows, :2] = 0.0
         a_lvl = a_lvl - np.where(speed.known[:, None], a_bias, 0.0)
     return ImuBlock(t_s=t_s, accel_tractor_mps2=f_t, gyro_tractor_radps=w_raw,

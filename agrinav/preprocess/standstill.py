@@ -45,14 +45,26 @@ def standstill_mask(t_s: np.ndarray, moving: np.ndarray, s: PreprocessSettings,
     return still
 
 
+def lagged_still_counts(t_s: np.ndarray, still: np.ndarray, lag_s: float = 0.0
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """For each sample (times s): the index of the latest sample at least ``lag_s`` (s)
+    older (-1 when none) and the number of still samples up to it: what
+    :func:`gyro_bias_causal` needs, computed once for several signals."""
+    n_still = np.cumsum(still)
+    j = np.searchsorted(t_s, t_s - lag_s, side="right") - 1
+    return j, np.where(j >= 0, n_still[np.clip(j, 0, None)], 0)
+
+
 def gyro_bias_causal(t_s: np.ndarray, gyro_radps: np.ndarray, still: np.ndarray,
-                     min_samples: int, lag_s: float = 0.0) -> np.ndarray:
+                     min_samples: int, lag_s: float = 0.0,
+                     counts: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(N, 3) bias estimate (rad/s) per sample: the mean of ``gyro_radps`` over the still
     samples at least ``lag_s`` (s) older than it (a speed source that reports late can
-    only vouch for samples that old), zero until ``min_samples`` are in."""
-    n_still = np.cumsum(still)
+    only vouch for samples that old), zero until ``min_samples`` are in. ``counts``:
+    :func:`lagged_still_counts` for these times, still mask and lag, when already known.
+    Works on any (N, k) signal (the accelerometer's too)."""
+    j, n = lagged_still_counts(t_s, still, lag_s) if counts is None else counts
     total = np.cumsum(np.where(still[:, None], gyro_radps, 0.0), axis=0)
-    j = np.searchsorted(t_s, t_s - lag_s, side="right") - 1
-    jj = np.clip(j, 0, None)
-    ready = (j >= 0) & (n_still[jj] >= max(int(min_samples), 1))
-    return np.where(ready[:, None], total[jj] / np.maximum(n_still[jj], 1)[:, None], 0.0)
+    ready = (j >= 0) & (n >= max(int(min_samples), 1))
+    return np.where(ready[:, None], total[np.clip(j, 0, None)] / np.maximum(n, 1)[:, None],
+                    0.0)
