@@ -294,6 +294,29 @@ def velocity_covariance_en(course_rad: float, sigma_along_mps: float,
     return rot @ np.diag([sigma_along_mps ** 2, sigma_across_mps ** 2]) @ rot.T
 
 
+def gps_velocity_sigmas_mps(speed_mps: float, yaw_rate_radps: float, accel_along_mps2: float,
+                            course_sigma_rad: float, base_sigma_mps: float,
+                            delay_sigma_s: float) -> tuple[float, float]:
+    """Sigmas (m/s) of a GPS velocity along and across its course.
+
+    Speed and course are what the receiver measures: along the course the speed noise
+    ``base_sigma_mps``, across it also the speed times the course noise (rad; the receiver's
+    2 deg is 0.34 m/s at 9.6 m/s). The report's delay is uncertain by ``delay_sigma_s`` (s),
+    so what the velocity changes within that time is noise too: across (and along) the
+    course the speed times the yaw rate (rad/s), along it the acceleration (m/s^2; sign
+    ignored). Without the along term a tractor starting off, with a delay known to a fifth of
+    a second, reads 0.08 m/s slow at 0.4 m/s^2 for seconds, and the speed-scale states take
+    that as a radar and wheel scale error and keep it for minutes (an along-track lag of 1-2
+    m in the first minute of parallel-ii).
+
+    Returns: (sigma along, sigma across), m/s.
+    """
+    turn = speed_mps * abs(yaw_rate_radps) * delay_sigma_s
+    along = math.hypot(base_sigma_mps, turn, accel_along_mps2 * delay_sigma_s)
+    across = math.hypot(base_sigma_mps, turn, course_sigma_rad * speed_mps)
+    return along, across
+
+
 def gps_velocity_factor(x_key: int, v_a_key: int, v_b_key: int, w_b: float,
                         omega_x_lever: np.ndarray, meas_en_mps: np.ndarray,
                         sigma_mps: float | np.ndarray,

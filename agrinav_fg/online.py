@@ -797,20 +797,22 @@ class FgStreaming:
         xk = _sym("x", near.index)
         va, vb = _sym("v", a.index), _sym("v", b.index)
         # the delay itself is uncertain (calibrated or nominal): what changes within that
-        # time is noise too, the turn rate for the course and v * rate for the velocity
+        # time is noise too, the turn rate for the course (the velocity: see
+        # factors.gps_velocity_sigmas_mps)
         rate = abs(float(omega[2]))
         dly = self.cfg.course_delay_sigma_s
-        # speed and course are measured: along the course the speed noise, across it the
-        # speed times the course noise (the receiver's 2 deg is 0.34 m/s across at 9.6 m/s;
-        # an isotropic 0.1 m/s let course noise steer the track sideways on the road)
         # the course noise feeds two factors (velocity across and heading) when the course
         # is used: each carries a share of its information (course_share_inflation)
         use_course = m.speed_mps >= self.cfg.course_min_speed_mps
         share = self.cfg.course_share_inflation if use_course else 1.0
-        sig_base = self.cfg.gps_vel_sigma_mps
-        sig_across = math.hypot(sig_base, m.speed_mps * rate * dly,
-                                share * self._course_sigma_at(m.speed_mps) * m.speed_mps)
-        sig_along = math.hypot(sig_base, m.speed_mps * rate * dly)
+        acc_along = 0.0  # along-course acceleration between the bracketing keyframes, m/s^2
+        if span > 0:
+            dv = b.vel_enu_mps - a.vel_enu_mps
+            acc_along = float(dv[0] * math.cos(m.course_rad)
+                              + dv[1] * math.sin(m.course_rad)) / span
+        sig_along, sig_across = fac.gps_velocity_sigmas_mps(
+            m.speed_mps, rate, acc_along, share * self._course_sigma_at(m.speed_mps),
+            self.cfg.gps_vel_sigma_mps, dly)
         into.add(fac.gps_velocity_factor(
             xk, va, vb, w, _cross(omega, self._l_ant), m.vel_en_mps,
             fac.velocity_covariance_en(m.course_rad, sig_along, sig_across),

@@ -3,6 +3,8 @@ tiny graph with a known answer."""
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 import pytest
@@ -371,3 +373,19 @@ def test_speed_scale_random_walk_and_slip_on_a_tiny_graph():
     e.insert(S[1], np.array([1.002, 1.0]))
     f = fac.speed_scale_between_factor(S[0], S[1], np.array([1e-3, 1e-3]))
     assert f.error(e) == pytest.approx(0.5 * 2.0 ** 2, rel=1e-9)
+
+
+def test_gps_velocity_sigma_along_grows_with_acceleration():
+    # straight, steady: the speed noise along, speed x course noise across
+    along, across = fac.gps_velocity_sigmas_mps(3.0, 0.0, 0.0, 0.02, 0.1, 0.4)
+    assert along == pytest.approx(0.1)
+    assert across == pytest.approx(math.hypot(0.1, 0.06))
+    # starting off at 0.4 m/s^2 with a delay known to 0.4 s: 0.16 m/s more along, not across
+    a_up, c_up = fac.gps_velocity_sigmas_mps(3.0, 0.0, 0.4, 0.02, 0.1, 0.4)
+    a_dn, c_dn = fac.gps_velocity_sigmas_mps(3.0, 0.0, -0.4, 0.02, 0.1, 0.4)
+    assert a_up == pytest.approx(math.hypot(0.1, 0.16)) and a_dn == pytest.approx(a_up)
+    assert c_up == pytest.approx(across) and c_dn == pytest.approx(across)
+    # turning: v * rate * delay sigma on both
+    a_t, c_t = fac.gps_velocity_sigmas_mps(3.0, -0.1, 0.0, 0.02, 0.1, 0.4)
+    assert a_t == pytest.approx(math.hypot(0.1, 0.12))
+    assert c_t == pytest.approx(math.hypot(0.1, 0.12, 0.06))
