@@ -3,7 +3,7 @@ with several seeds, every back end scored on each, and one report whose main tab
 EKF and smoothers beside the paper's published Table III (mean and spread over seeds).
 
 Acceptance (issue 6): per drive, the EKF's relative improvement within 10 percentage points
-of the paper's or better, and the smoother's (``fg``) at least the EKF's. The report says
+of the paper's or better, and the smoother's (``fg``) at least every EKF's. The report says
 plainly where a figure falls short and, from the measured figures, why.
 """
 
@@ -520,8 +520,8 @@ def write_suite_report(res: SuiteResult, per_seed: dict[str, list[dict]]) -> Non
              f"(relative-path sigma {res.sigma_s:g} s), as mean ± standard deviation over "
              f"seeds. Acceptance: the EKF's ({judged_ekf(res.backends) or 'ekf'}) relative "
              f"improvement within {ACCEPT_MARGIN_PP:g} pp of the paper's or better on every "
-             f"drive, and the smoother's ({SMOOTHER}) at least the paper-tuned EKF's "
-             f"(ekf). ekf-tracked is the named tuning EkfConfig.tracked_gyro(): the "
+             f"drive, and the smoother's ({SMOOTHER}) at least that of every EKF that "
+             f"ran. ekf-tracked is the named tuning EkfConfig.tracked_gyro(): the "
              f"paper's model with the yaw gyro's remaining bias tracked from the GPS course "
              f"and Table I's heading and position noise refitted to it; ekf keeps the "
              f"paper's Tables I-II. Each drive's folder holds its single-run report.")
