@@ -69,7 +69,10 @@ class FgConfig:
         course_sigma_rad: GPS course heading sigma, rad (None: the receiver's).
         course_min_speed_mps: course is used above this GPS speed, m/s.
         course_delay_sigma_s: uncertainty of the stream's GPS velocity delay, s; the course
-            and velocity sigmas grow with the turn rate times this.
+            and velocity sigmas grow with the turn rate times this, the velocity's along the
+            course also with the acceleration times this (starting off on parallel-ii, a
+            delay 0.17 s off read 0.07 m/s slow and the speed-scale states kept it: seed 3
+            relative CEP95 2.01 -> 1.91 m, mean of five drives x three seeds 0.02 m better).
         course_share_inflation: one course measurement feeds two factors (the velocity
             across the course and the heading), so each takes its course noise times this
             (sqrt 2: half the information each, not twice). Measured against 1 on the five

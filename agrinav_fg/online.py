@@ -17,7 +17,8 @@ since the last keyframe, read at the keyframe, times its scale factor in ``s_k``
 are a random walk between keyframes), GPS position with the antenna lever arm, GPS velocity
 and course at ``t - delay`` (interpolated between the bracketing keyframes; the velocity's
 noise is the speed sigma along the course and speed times the course sigma across it; both
-grow with the turn rate times the delay's uncertainty), and the magnetometer heading. Robust
+grow with the turn rate times the delay's uncertainty, the along one also with the
+acceleration), and the magnetometer heading. Robust
 (Huber) noise on GPS position, velocity and course, speeds and magnetometer. The lever-arm
 terms (omega x r) use the gyro minus the keyframe's bias estimate.
 

@@ -1,6 +1,7 @@
 """On simulated runs of every scenario the smoother's relative CEP95 (sigma 120 s, the
 comparison harness's metrics) is at least as good as the EKF's on the same run, with a
-margin (measured at seed 3, 180 s: 0.08-0.34 m; see the closing note of issue 5)."""
+margin (measured at seed 3, 180 s: 0.10-0.81 m, parallel-ii the smallest; see the closing
+note of issue 5)."""
 
 from __future__ import annotations
 
