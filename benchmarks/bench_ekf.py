@@ -215,10 +215,10 @@ def main() -> None:
     print("(ratios on wall time; CPU time = time.process_time, less affected by other load)")
     print(f"issue 4 target >= 1000x real time for the batch EKF: "
           f"{'met' if rtf >= 1000 else 'NOT met'} (wall), "
-          f"{'met' if rtf_cpu >= 1000 else 'NOT met'} (CPU); >= 1500x (CPU <= 2.4 s per "
-          f"hour): {'met' if rtf_cpu >= 1500 else 'NOT met'} ({ours_cpu * 3600 / span:.2f} "
-          f"s CPU per hour); load average {load0[0]:.2f} at the start, {load1[0]:.2f} at "
-          f"the end, {os.cpu_count()} cores")
+          f"{'met' if rtf_cpu >= 1000 else 'NOT met'} (CPU; {ours_cpu * 3600 / span:.2f} s "
+          f"CPU per hour); DESIGN.md's peers: {rtf / peer_rtf:.1f}x filterpy on the same "
+          f"model, {rtf / np_rtf:.2f}x a predict-only numpy loop; load average "
+          f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end, {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
