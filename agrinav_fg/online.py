@@ -860,22 +860,19 @@ class FgStreaming:
         """The estimate of keyframe ``prior`` from ``est`` (None: from the smoother)."""
         i = prior.index
         sm = self._smoother
+        # the smoother's estimate and a Values hold the same keys behind different getters
         if est is None:
-            pose = sm.calculateEstimatePose3(_sym("x", i))
-            vel = np.asarray(sm.calculateEstimateVector(_sym("v", i)), dtype=float)
-            bias = sm.calculateEstimateConstantBias(_sym("b", i)) if self._imu_seen else None
-            col = np.asarray(sm.calculateEstimateVector(_sym("c", i)), dtype=float) \
-                if self._colored is not None else None
-            scale = np.asarray(sm.calculateEstimateVector(_sym("s", i)), dtype=float) \
-                if prior.speed_scale is not None else None
+            pose3, vector, bias_of = (sm.calculateEstimatePose3, sm.calculateEstimateVector,
+                                      sm.calculateEstimateConstantBias)
         else:
-            pose = est.atPose3(_sym("x", i))
-            vel = np.asarray(est.atVector(_sym("v", i)), dtype=float)
-            bias = est.atConstantBias(_sym("b", i)) if self._imu_seen else None
-            col = np.asarray(est.atVector(_sym("c", i)), dtype=float) \
-                if self._colored is not None else None
-            scale = np.asarray(est.atVector(_sym("s", i)), dtype=float) \
-                if prior.speed_scale is not None else None
+            pose3, vector, bias_of = est.atPose3, est.atVector, est.atConstantBias
+        pose = pose3(_sym("x", i))
+        vel = np.asarray(vector(_sym("v", i)), dtype=float)
+        bias = bias_of(_sym("b", i)) if self._imu_seen else None
+        col = np.asarray(vector(_sym("c", i)), dtype=float) \
+            if self._colored is not None else None
+        scale = np.asarray(vector(_sym("s", i)), dtype=float) \
+            if prior.speed_scale is not None else None
         if not (np.all(np.isfinite(pose.translation())) and np.all(np.isfinite(vel))):
             raise ValueError("non-finite estimate")
         sig = self._sigma_en_m
