@@ -204,3 +204,21 @@ def sim():
 @pytest.fixture(scope="session")
 def synth_truth_at():
     return truth_at
+
+
+def _streaming_vs_batch(batch, ests) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Horizontal position differences (m) between a batch trajectory and streaming estimates
+    at their common times, and the matching batch/streaming indices; asserts that the
+    streaming run gave at least 95 % of the batch epochs."""
+    t = np.array([e.t_s for e in ests])
+    pos = np.array([e.pos_enu_m for e in ests])
+    common, ib, is_ = np.intersect1d(np.round(batch.t_s, 6), np.round(t, 6),
+                                     return_indices=True)
+    assert common.size > 0.95 * batch.t_s.size
+    return np.hypot(*(batch.pos_enu_m[ib, :2] - pos[is_, :2]).T), ib, is_
+
+
+@pytest.fixture(scope="session")
+def streaming_vs_batch():
+    """:func:`_streaming_vs_batch`, for the tests that compare the two modes."""
+    return _streaming_vs_batch

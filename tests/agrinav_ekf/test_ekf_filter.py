@@ -66,7 +66,7 @@ def test_gps_jumps_are_gated_out(synth, synth_truth_at):
     assert e[near].max() < 0.5 * e_u[near].max()
 
 
-def test_streaming_and_batch_agree(synth):
+def test_streaming_and_batch_agree(synth, streaming_vs_batch):
     stream, truth = synth(80.0, seed=6)
     batch = EkfBackend().run(stream)
     st = EkfStreaming(StreamSetup.of(stream))
@@ -77,14 +77,9 @@ def test_streaming_and_batch_agree(synth):
         if e is not None:
             ests.append(e)
     assert st.latest() is ests[-1]
-    t = np.array([e.t_s for e in ests])
-    pos = np.array([e.pos_enu_m for e in ests])
-    common, ib, is_ = np.intersect1d(np.round(batch.t_s, 6), np.round(t, 6),
-                                     return_indices=True)
-    assert common.size > 0.95 * batch.t_s.size
-    d = np.hypot(*(batch.pos_enu_m[ib, :2] - pos[is_, :2]).T)
+    d, ib, is_ = streaming_vs_batch(batch, ests)
     print(f"streaming vs batch: max position difference {d.max() * 100:.2f} cm over "
-          f"{common.size} estimates")
+          f"{ib.size} estimates")
     assert d.max() < 0.05
     hd = np.abs((batch.heading_rad[ib] - np.array([e.heading_rad for e in ests])[is_]
                  + np.pi) % (2 * np.pi) - np.pi)

@@ -111,7 +111,7 @@ def test_position_noise_grows_with_speed_and_rts_sees_the_same(synth):
     np.testing.assert_allclose(q_b[0, 0] - q_a[0, 0], extra, rtol=1e-9)
 
 
-def test_streaming_and_batch_agree_with_the_tracked_gyro(synth):
+def test_streaming_and_batch_agree_with_the_tracked_gyro(synth, streaming_vs_batch):
     """The named tuning (tracker, untracked heading noise, speed term) is the same filter in
     both modes."""
     stream, _ = synth(150.0, seed=6)
@@ -120,11 +120,6 @@ def test_streaming_and_batch_agree_with_the_tracked_gyro(synth):
     st = EkfStreaming(StreamSetup.of(stream), cfg)
     ests = [e for e in (st.push(r) for r in stream.records()) if e is not None]
     assert st._gyro.active
-    t = np.array([e.t_s for e in ests])
-    pos = np.array([e.pos_enu_m for e in ests])
-    common, ib, is_ = np.intersect1d(np.round(batch.t_s, 6), np.round(t, 6),
-                                     return_indices=True)
-    assert common.size > 0.95 * batch.t_s.size
-    d = np.hypot(*(batch.pos_enu_m[ib, :2] - pos[is_, :2]).T)
+    d, ib, is_ = streaming_vs_batch(batch, ests)
     print(f"tracked-gyro streaming vs batch: max {d.max() * 100:.2f} cm")
     assert d.max() < 0.05
