@@ -1,19 +1,20 @@
 """The small common interface every back end offers (DESIGN.md, "Layout").
 
-Batch: ``run(stream) -> Trajectory``. Streaming: ``push(measurement)`` returns a new
-:class:`~agrinav.trajectory.Estimate` when one is ready (None otherwise). ``compare`` and the
+Batch: ``run(stream) -> Trajectory`` (its integrity events in ``Trajectory.events``).
+Streaming: ``push(measurement)`` returns a new :class:`~agrinav.trajectory.Estimate` when
+one is ready (None otherwise), and ``events`` holds its integrity events so far. ``compare`` and the
 CLI reach back ends only through these two protocols.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from agrinav.config import ReceiverModel, VehicleConfig
 from agrinav.stream import Measurement, MeasurementStream
-from agrinav.trajectory import Estimate, Trajectory
+from agrinav.trajectory import BackendEvent, Estimate, Trajectory
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,12 @@ class BatchEstimator(Protocol):
 @runtime_checkable
 class StreamingEstimator(Protocol):
     name: str
+
+    @property
+    def events(self) -> Sequence[BackendEvent]:
+        """Its integrity events so far (resets, inflations, give-ups), in time order; it
+        only grows, so a caller reads the entries past the last one it saw."""
+        ...
 
     def push(self, measurement: Measurement) -> Estimate | None:
         """Take one measurement (time order); return the newest estimate when one is due."""

@@ -13,7 +13,7 @@ from agrinav.online.config import OnlineConfig
 from agrinav.pipeline import streaming_backend
 from agrinav.preprocess.streaming import StreamingPreprocessor
 from agrinav.stream import ImuRecord
-from agrinav.trajectory import Estimate
+from agrinav.trajectory import BackendEvent, Estimate
 
 __all__ = ["Attitude", "EstimatorPipeline", "FusionPipeline", "PipelineFactory",
            "fusion_pipeline"]
@@ -36,6 +36,10 @@ class EstimatorPipeline(Protocol):
 
     def push(self, topic: str, t_ns: int, fields: Mapping[str, Any]) -> list[Estimate]: ...
 
+    def new_events(self) -> list[BackendEvent]:
+        """The back end's integrity events since the last call (resets, give-ups...)."""
+        ...
+
 
 PipelineFactory = Callable[[StreamSetup, OnlineConfig], EstimatorPipeline]
 
@@ -50,6 +54,7 @@ class FusionPipeline:
                                          setup.t0_ns, config.calibration)
         self.est = streaming_backend(config.backend, setup, config.lag_s)
         self.attitude: Attitude | None = None
+        self._events_seen = 0
 
     def push(self, topic: str, t_ns: int, fields: Mapping[str, Any]) -> list[Estimate]:
         out = []
@@ -60,6 +65,12 @@ class FusionPipeline:
             if e is not None:
                 out.append(e)
         return out
+
+    def new_events(self) -> list[BackendEvent]:
+        events = self.est.events
+        fresh = list(events[self._events_seen:])
+        self._events_seen = len(events)
+        return fresh
 
 
 def fusion_pipeline(setup: StreamSetup, config: OnlineConfig) -> EstimatorPipeline:

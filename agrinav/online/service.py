@@ -323,6 +323,10 @@ class OnlineService:
         except AgrinavError as exc:  # a rejected measurement: count it, keep going
             self.health.note(f"estimator: {exc}")
             ests = []
+        for ev in self._pipeline.new_events():
+            # a reset or a give-up is the operator's to know at once, not only at the end
+            self.health.note(f"{self._pipeline.name}: {ev.kind.value} events")
+            self._notify(f"{self._pipeline.name}: {ev.line()}")
         pub = self.publisher
         assert pub is not None
         for e in ests:

@@ -17,7 +17,7 @@ import numpy as np
 from agrinav.backend import StreamSetup
 from agrinav.frames import enu_to_geodetic, geodetic_to_enu
 from agrinav.runformat import Columns, write_run
-from agrinav.trajectory import Estimate
+from agrinav.trajectory import BackendEvent, Estimate
 
 T0_NS = 1_765_620_000_000_000_000  # 2025-12-13 10:00:00 UTC
 LAT0, LON0 = 60.45, 22.30
@@ -78,6 +78,8 @@ class FollowerPipeline:
         self.t_fix = -math.inf
         self.vel = np.zeros(3)
         self.pushed: list[tuple[str, int]] = []
+        self.events: list[BackendEvent] = []  # a subclass appends what it wants reported
+        self._events_seen = 0
 
     def push(self, topic: str, t_ns: int, fields: Mapping[str, Any]) -> list[Estimate]:
         self.pushed.append((topic, t_ns))
@@ -95,6 +97,12 @@ class FollowerPipeline:
             return [Estimate(t_s, pos, self.vel.copy(), heading, np.array([0.5, 0.5]),
                              dead_reckoning=t_s - self.t_fix > 1.5)]
         return []
+
+
+    def new_events(self) -> list[BackendEvent]:
+        fresh = self.events[self._events_seen:]
+        self._events_seen = len(self.events)
+        return fresh
 
 
 def follower_factory(setup: StreamSetup, config: object) -> FollowerPipeline:

@@ -24,6 +24,7 @@ from agrinav.online.outputs import parse_output
 from agrinav.online.reorder import Reorderer
 from agrinav.online.service import OnlineService, run_online
 from agrinav.online.sources import InputMessage, parse_source
+from agrinav.trajectory import BackendEvent, EventKind
 
 
 def _msg(t_ns: int, topic: str = "/imu") -> InputMessage:
@@ -238,6 +239,31 @@ class _Keyframes:
         out = self.inner.push(topic, t_ns, fields)
         t_s = (t_ns - self.inner.setup.t0_ns) * 1e-9
         return [e for e in out if round(t_s * 100) % 50 == 0 and t_s < 2.2]
+
+    def new_events(self):
+        return self.inner.new_events()
+
+
+class _ResetsOnce(helpers.FollowerPipeline):
+    """Double whose back end reports one reset at its first fix after 2 s."""
+
+    def push(self, topic, t_ns, fields):
+        t_s = (t_ns - self.setup.t0_ns) * 1e-9
+        if topic == "/gps/fix" and t_s > 2.0 and not self.events:
+            self.events.append(BackendEvent(t_s, EventKind.RESET, "left every fix's gate"))
+        return super().push(topic, t_ns, fields)
+
+
+def test_a_back_end_reset_is_told_at_once_and_counted(tmp_path):
+    run = helpers.make_run(tmp_path / "r.mcap", duration_s=5.0)
+    cfg = _config(run, helpers.free_port(socket.SOCK_DGRAM))
+    status = io.StringIO()
+    svc = OnlineService(cfg, _ResetsOnce, status_stream=status).start()
+    wait_until(svc.done.is_set, timeout_s=60, what="the replay to end")
+    summary = svc.close()
+    lines = [ln for ln in status.getvalue().splitlines() if "reset" in ln]
+    assert lines == ["agrinav online: double: t=3.0 s reset: left every fix's gate"]
+    assert summary.health.notes["double: reset events"] == 1
 
 
 def test_sparse_estimates_are_bridged_at_the_output_rate_for_at_most_a_second(tmp_path):
