@@ -10,10 +10,11 @@ Run by hand (the machine is shared: ``nice``; the load average is printed):
 The baseline is ``git archive REF`` unpacked in a temporary folder and run with the same
 interpreter (``PYTHONPATH``), so both trees see the same installed packages. Each
 measurement is one child process running the ``run`` command's handler (what ``agrinav
-run`` does after parsing); its stages are timed inside (wall and CPU), the process's total
-wall time and peak memory (``ru_maxrss``) outside. The trajectories of both trees are
-compared byte for byte (they must be identical). Runs are ``agrinav simulate parallel-ii``
-(1 Hz GPS, 100 Hz IMU, seed 0), simulated once into ``--cache``.
+run`` does after parsing); its stages are timed inside (wall and CPU), with its peak
+memory (``ru_maxrss``) and the back end's own growth (RSS sampled every 50 ms while it
+runs, above where it started), the process's total wall time outside. The trajectories of
+both trees are compared byte for byte (they must be identical). Runs are ``agrinav simulate
+parallel-ii`` (1 Hz GPS, 100 Hz IMU, seed 0), simulated once into ``--cache``.
 """
 
 from __future__ import annotations
@@ -32,12 +33,17 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-BASELINE = "16278bb"
-"""main before issue 15's end-to-end work (the reader, preprocessing and writers)."""
+BASELINE = "b62fefd"
+"""main just before issue 15's work landed (the reader, preprocessing and writers as they
+were, the back ends as they are)."""
 
 DRIVER = r"""
-import json, sys, time
+import json, os, resource, sys, threading, time
 t_start = time.perf_counter(); c_start = time.process_time()
+PAGE = os.sysconf("SC_PAGE_SIZE")
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * PAGE / 2**20
 import argparse
 from agrinav.commands import run as cmd
 import agrinav.pipeline, agrinav.runformat, agrinav.trajectory_io
@@ -62,10 +68,18 @@ def batch_backend(name, lag_s=None):
     run = b.run
     def timed_run(stream):
         w, c = time.perf_counter(), time.process_time()
+        start, peak, stop = rss_mb(), [0.0], threading.Event()
+        def sample():  # the back end's own memory: its peak RSS above where it started
+            while not stop.wait(0.05):
+                peak[0] = max(peak[0], rss_mb())
+        th = threading.Thread(target=sample, daemon=True)
+        th.start()
         try:
             return run(stream)
         finally:
+            stop.set(); th.join()
             stages["backend"] = [time.perf_counter() - w, time.process_time() - c]
+            stages["backend_growth_mb"] = max(0.0, max(peak[0], rss_mb()) - start)
     b.run = timed_run
     return b
 registry.batch_backend = batch_backend
@@ -75,7 +89,8 @@ args = p.parse_args(["run", sys.argv[1], "-o", sys.argv[2], "--backend", sys.arg
 stages["startup"] = [time.perf_counter() - t_start, time.process_time() - c_start]
 cmd.handle(args)
 stages["in process"] = [time.perf_counter() - t_start, time.process_time() - c_start]
-print(json.dumps({"stages": stages, "file": agrinav.__file__}))
+print(json.dumps({"stages": stages, "file": agrinav.__file__,
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 STAGES = ("startup", "read", "preprocess", "backend", "write")
 
@@ -119,36 +134,34 @@ def measure(tree: Path, run: Path, out: Path, backend: str) -> dict:
     return doc
 
 
-def peak_mb(tree: Path, run: Path, out: Path, backend: str) -> tuple[float, float]:
-    """(wall s, peak memory MB) of ``agrinav run`` in its own process (GNU time's view
-    without GNU time: the child reports its own ru_maxrss)."""
-    code = ("import resource, runpy, sys; sys.argv = ['agrinav'] + sys.argv[1:]\n"
-            "try:\n    runpy.run_module('agrinav.cli', run_name='__main__')\n"
-            "except SystemExit:\n    pass\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", code, "run", str(run), "-o", str(out),
-                           "--backend", backend, "--quiet"], env=env, capture_output=True,
-                          text=True, cwd=tree)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0 or not proc.stdout.strip():
-        raise SystemExit(f"{backend} on {run.name} failed:\n{proc.stderr}")
-    return wall, int(proc.stdout.strip().splitlines()[-1]) / 1024.0
-
-
 def _x(duration_s: float, s: float) -> str:
     return f"{duration_s / s:7.0f}x" if s > 0 else "      -"
 
 
+def best_of(repeat: int, tree: Path, run: Path, out: Path, backend: str) -> dict:
+    """:func:`measure` ``repeat`` times; each figure the smallest (the machine is shared)."""
+    docs = [measure(tree, run, out, backend) for _ in range(max(1, repeat))]
+
+    def low(k: str, v: object) -> object:
+        if isinstance(v, list):
+            return [min(d["stages"][k][i] for d in docs) for i in range(len(v))]
+        return min(d["stages"][k] for d in docs)
+
+    best = dict(docs[0])
+    best["stages"] = {k: low(k, v) for k, v in docs[0]["stages"].items()}
+    best["wall_s"] = min(d["wall_s"] for d in docs)
+    best["cpu_s"] = min(d["cpu_s"] for d in docs)
+    return best
+
+
 def side_by_side(runs: dict[str, Path], run: Path, duration_s: float, backends: list[str],
-                 tmp: Path) -> None:
+                 tmp: Path, repeat: int) -> None:
     print(f"\n== agrinav run, {duration_s / 3600:g} h parallel-ii (1 Hz GPS, 100 Hz IMU); "
-          f"wall / CPU seconds per stage, x real time of the whole process")
+          f"wall / CPU seconds per stage (best of {repeat}), x real time of the whole process")
     for backend in backends:
         docs = {}
         for label, tree in runs.items():
-            docs[label] = measure(tree, run, tmp / f"{label}-{backend}.csv", backend)
+            docs[label] = best_of(repeat, tree, run, tmp / f"{label}-{backend}.csv", backend)
         same = filecmp.cmp(tmp / f"base-{backend}.csv", tmp / f"new-{backend}.csv",
                            shallow=False)
         print(f"\n{backend}: trajectories {'IDENTICAL' if same else 'DIFFER'} (byte for "
@@ -177,17 +190,21 @@ def side_by_side(runs: dict[str, Path], run: Path, duration_s: float, backends: 
 
 def scale_table(tree: Path, cache: Path, lengths: list[float], backends: list[str],
                 tmp: Path) -> None:
-    print("\n== scale: wall time (s) / peak memory (MB) of agrinav run against run length")
-    head = f"  {'backend':<12}" + "".join(f"{f'{d / 3600:g} h':>22}" for d in lengths)
+    print("\n== scale: agrinav run against run length: wall s of the whole process, of the "
+          "back end, peak memory MB of the process, the back end's own growth MB above "
+          "where it started (the run in memory is the process's)")
+    runs = {d: simulated(cache, d) for d in lengths}
+    head = f"  {'backend':<12}" + "".join(f"{f'{d / 3600:.3g} h':>30}" for d in lengths)
     print(head)
     for backend in backends:
         cells = []
         for d in lengths:
-            run = simulated(cache, d)
-            wall, mb = peak_mb(tree, run, tmp / f"scale-{backend}.csv", backend)
-            cells.append(f"{wall:9.1f} s /{mb:7.0f} MB")
+            doc = measure(tree, runs[d], tmp / f"scale-{backend}.csv", backend)
+            st = doc["stages"]
+            cells.append(f"{doc['wall_s']:6.1f} /{st['backend'][0]:6.1f} s "
+                         f"{doc['peak_mb']:5.0f} +{st['backend_growth_mb']:4.0f} MB")
             (tmp / f"scale-{backend}.csv").unlink(missing_ok=True)
-        print(f"  {backend:<12}" + "".join(f"{c:>22}" for c in cells), flush=True)
+        print(f"  {backend:<12}" + "".join(f"{c:>30}" for c in cells), flush=True)
 
 
 def main() -> None:
@@ -195,6 +212,7 @@ def main() -> None:
     ap.add_argument("--baseline", default=BASELINE, help=f"git ref (default {BASELINE})")
     ap.add_argument("--hours", type=float, default=1.0, help="side-by-side run length, h")
     ap.add_argument("--backends", default="ekf,fg", help="side by side (default ekf,fg)")
+    ap.add_argument("--repeat", type=int, default=2, help="side by side: best of N (2)")
     ap.add_argument("--scale", default="600,3600,14400",
                     help="scale-table run lengths, s (default 600,3600,14400; 43200 = 12 h "
                     "takes long)")
@@ -212,7 +230,7 @@ def main() -> None:
         duration = args.hours * 3600.0
         run = simulated(cache, duration)
         side_by_side({"base": base, "new": REPO}, run, duration,
-                     [b for b in args.backends.split(",") if b], tmp)
+                     [b for b in args.backends.split(",") if b], tmp, args.repeat)
         if not args.no_scale:
             scale_table(REPO, cache, [float(x) for x in args.scale.split(",")],
                         [b for b in args.scale_backends.split(",") if b], tmp)

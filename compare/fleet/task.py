@@ -21,15 +21,19 @@ import time
 import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agrinav import __version__
 from agrinav.atomic import write_bytes_atomic
 from agrinav.errors import AgrinavError
 from compare.fleet.records import BackendRow, FleetOptions, RunRow
 
+if TYPE_CHECKING:
+    from compare.runner import Comparison
+
 __all__ = ["PARTIAL_PREFIX", "RESULT_FILE", "RunTask", "TaskOutcome", "cache_key",
-           "cached_row", "clean_partials", "file_sha256", "install_folder", "process_run",
-           "row_of"]
+           "cached_row", "clean_partials", "file_sha256", "install_files", "install_folder",
+           "process_run", "row_of"]
 
 RESULT_FILE = "result.json"
 PARTIAL_PREFIX = ".partial-"
@@ -81,14 +85,15 @@ class TaskOutcome:
     files: tuple[tuple[str, bytes], ...] | None = None
 
 
-def row_of(cmp, name: str, source: str, key: str) -> RunRow:
-    """The :class:`RunRow` of a :class:`compare.runner.Comparison`."""
+def row_of(cmp: Comparison, name: str, source: str, key: str) -> RunRow:
+    """The :class:`RunRow` of a comparison (``name``: the run's folder, ``source``: its file
+    as given, ``key``: its cache key); integrity events counted per kind."""
     rows = []
     for r in cmp.results:
         sc = cmp.scores.get(r.name)
         ab = sc.absolute if sc is not None else None
         rel = sc.relative if sc is not None else None
-        events = ()
+        events: tuple[tuple[str, int], ...] = ()
         if r.trajectory is not None:
             events = tuple(sorted((k.value, n) for k, n in r.trajectory.event_counts().items()))
         rows.append(BackendRow(
