@@ -60,6 +60,12 @@ class FgConfig:
             predicted acceleration means nothing and the sigma stays attitude_sigma_rad.
             With fixes the sigma stays too (their velocities pin the tilt; the hand-held
             walk's fg-batch rel CEP95 was 1.84 m with it, 3.02 m grown there as well).
+        attitude_aided_periods: ... "with fixes": the last fix at most this many fix
+            intervals old (the keyframe period or the receiver's last fix gap, the longer;
+            at most dead_reckoning_after_s). At dead_reckoning_after_s (3 s) the first
+            seconds of an outage kept the tight factor while the car accelerated at
+            1.5 m/s^2 (the front end's pitch 8 deg off): 1.4 deg of pitch error, 29 m in
+            the 30 s outage of stress car-streets-outage 10001 (21 m at 1.5).
         attitude_filter_memory_s: the front end's filter carries that error for about this
             long (s; 2 / its 0.25 rad/s crossover): a is low-passed over it (a rough-terrain
             rover's jitter averages out, a car's braking does not), and k = sqrt(memory /
@@ -228,6 +234,7 @@ class FgConfig:
     attitude_needs_speed: bool = True
     attitude_filter_memory_s: float = 8.0
     attitude_max_sigma_rad: float = 0.5
+    attitude_aided_periods: float = 1.5
 
     colored_noise: bool = True
     gps_bias_state: bool = True

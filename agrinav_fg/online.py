@@ -164,6 +164,7 @@ class FgStreaming:
         self._next_index = 0
         self._last_t = -math.inf
         self._last_gps_used_t = -math.inf
+        self._fix_gap_s = 0.0  # between the last two fixes used (not across an outage), s
         self._thin_pos = _Thinning(cfg.keyframe_period_s) if cfg.gps_thin_to_keyframes else None
         self._thin_vel = _Thinning(cfg.keyframe_period_s) if cfg.gps_thin_to_keyframes else None
         self._mag: tuple[float, float] | None = None
@@ -361,8 +362,14 @@ class FgStreaming:
         op.factors.add(self.graph.gps_position_factor(op.index, m))
         op.gps_used = True
         op.fix_enu_m = m.pos_enu_m
-        self._last_gps_used_t = m.t_s
+        self._note_fix_used(m.t_s)
         self._last_fix_index = op.index
+
+    def _note_fix_used(self, t_s: float) -> None:
+        gap = t_s - self._last_gps_used_t
+        if gap <= self.cfg.dead_reckoning_after_s:
+            self._fix_gap_s = gap
+        self._last_gps_used_t = t_s
 
     def _note_fix(self, m: GpsPositionRecord) -> None:
         """Remember a fix before start-up (the last init_max_displacement_age_s of them)."""
@@ -388,7 +395,7 @@ class FgStreaming:
         self._late.add(self.graph.gps_position_factor(
             last.index, back, self.cfg.fix_attach_vel_sigma_mps * dt))
         self._count("GPS fixes attached to the keyframe just before them (time-corrected)")
-        self._last_gps_used_t = m.t_s
+        self._note_fix_used(m.t_s)
         self._last_fix_index = last.index
         return True
 
@@ -565,7 +572,9 @@ class FgStreaming:
         mem = max(cfg.attitude_filter_memory_s, dt)
         self._acc_lp += min(dt / mem, 1.0) * (acc_body[:2] - self._acc_lp)
         acc = float(np.hypot(*self._acc_lp))
-        if st.t_s - self._last_gps_used_t <= cfg.dead_reckoning_after_s:
+        aided_s = min(cfg.attitude_aided_periods * max(dt, self._fix_gap_s),
+                      cfg.dead_reckoning_after_s)
+        if st.t_s - self._last_gps_used_t <= aided_s:
             # with fixes (and their velocities) the tilt is pinned anyway, and the
             # hand-held walk scored better with the tight factor there
             return cfg.attitude_sigma_rad

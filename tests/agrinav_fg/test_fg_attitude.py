@@ -66,7 +66,15 @@ def test_uncompensated_front_end_pitch_does_not_pull_an_accelerating_car_back():
     # the filter's pitch is off by up to 0.06 rad (3.5 deg) while the car speeds up: at its
     # fixed 0.02 rad sigma the smoother reads much of the 0.6 m/s^2 as gravity once the
     # fixes stop (measured 62 m off in the outage); with the sigma grown by the committed
-    # acceleration once dead reckoning the gyro-propagated attitude holds better (45 m)
+    # acceleration once dead reckoning the gyro-propagated attitude holds better (35 m)
     fixed = _outage_error_m(FgConfig(attitude_needs_speed=False))
     grown = _outage_error_m(FgConfig())
     assert grown < 52.0 < fixed
+
+
+def test_the_attitude_sigma_grows_from_the_first_missed_fix():
+    # "dead reckoning" starts 3 s after the last fix; the tight factor over those first
+    # seconds of the outage pulled the pitch while the car sped up (45 m off, 35 m when
+    # the sigma grows once a fix is 1.5 fix intervals late)
+    late = _outage_error_m(FgConfig(attitude_aided_periods=3.0))
+    assert _outage_error_m(FgConfig()) < 40.0 < late
