@@ -693,7 +693,7 @@ class EkfCore:
             g = np.array(a_w).reshape(4, 3).dot(hp)
             x = self.x + g[0]
             v = x.item(PSI)
-            if not -math.pi <= v < math.pi:
+            if not -math.pi <= v < math.pi:  # frames.wrap_angle on one float
                 x[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
             self.x = x
             p = self.p = p - hp.T.dot(g[1:])  # the Joseph form (joseph_gain_block)

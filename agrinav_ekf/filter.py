@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agrinav.errors import EstimationError, InputError
+from agrinav.frames import wrap_angle
 from agrinav.preprocess.gps import fix_interval_s, rate_sigma_factor
 from agrinav.stream import MeasurementStream
 from agrinav.trajectory import BackendEvent, Trajectory
@@ -588,7 +589,7 @@ def predict_outputs(x: np.ndarray, p_nav: np.ndarray, inc: Increments, q_pos: np
     out[:, 3] += c * dv[:, 0] - s * dv[:, 1]
     out[:, 4] += s * dv[:, 0] + c * dv[:, 1]
     out[:, 5] += dv[:, 2]
-    out[:, PSI] = (psi + inc.dpsi_rad + np.pi) % (2.0 * np.pi) - np.pi
+    out[:, PSI] = wrap_angle(psi + inc.dpsi_rad)
     k = x.shape[0]
     f = np.zeros((k, 2, NAV))
     f[:, 0, 0] = f[:, 1, 1] = 1.0

@@ -434,7 +434,7 @@ class SegmentModel:
         phi_dx, phi_dy, _, _ = self.disc(t_s)
         dv, dp = np.asarray(dv_mps, dtype=float), np.asarray(dp_m, dtype=float)
         out = predict_mean(x, t_s, dpsi_rad, dv, dp, phi_dx, phi_dy, lay, bias)
-        if wrap:
+        if wrap:  # frames.wrap_angle on one float (per IMU step)
             out[PSI] = (out[PSI] + math.pi) % (2.0 * math.pi) - math.pi
         f = transition(x, t_s, dv, dp, phi_dx, phi_dy, lay, bias)
         return out, f, self._templates(t_s)[1]

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from agrinav.frames import rot_rpy
+from agrinav.frames import rot_rpy, wrap_angle
 from agrinav_ekf.core import EkfCore
 from agrinav_ekf.model import (
     NAV,
@@ -50,7 +50,7 @@ class ReferenceCore(EkfCore):
         dv, dp = np.asarray(dv_mps, dtype=float), np.asarray(dp_m, dtype=float)
         phi_dx, phi_dy, qd_dx, qd_dy = self.segments.disc(t_s)
         x = predict_mean(self.x, t_s, float(dpsi_rad), dv, dp, phi_dx, phi_dy, lay, bias)
-        x[PSI] = (x[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+        x[PSI] = wrap_angle(x[PSI])
         f = transition(self.x, t_s, dv, dp, phi_dx, phi_dy, lay, bias)
         q = process_noise(f, t_s, self.q_pos, self.q_vel, self.q_psi, qd_dx, qd_dy, lay,
                           self.segments.q_bias)

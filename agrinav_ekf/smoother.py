@@ -19,6 +19,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from agrinav.errors import EstimationError
+from agrinav.frames import wrap_angle
 from agrinav_ekf.core import EkfCore
 from agrinav_ekf.filter import ForwardPass
 from agrinav_ekf.model import NAV, PSI, BiasIncrements
@@ -81,11 +82,12 @@ def rts_smooth(fp: ForwardPass, core: EkfCore) -> tuple[np.ndarray, np.ndarray]:
                 continue
             ci = c[i]
             d = xs[j + 1] - x_prior[j + 1]
+            # wrap_angle inlined: a scalar per node, where its asarray would dominate
             d[PSI] = (d.item(PSI) + np.pi) % (2.0 * np.pi) - np.pi
             xs[j] = x_post[j] + ci.dot(d)
             ps = p_post[j] + ci.dot(ps - p_prior[i]).dot(ci.T)
             ps = 0.5 * (ps + ps.T)
             ps_nav[j] = ps[:NAV, :NAV]
         hi = lo
-    xs[:, PSI] = (xs[:, PSI] + np.pi) % (2.0 * np.pi) - np.pi
+    xs[:, PSI] = wrap_angle(xs[:, PSI])
     return xs, ps_nav

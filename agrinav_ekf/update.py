@@ -83,7 +83,7 @@ def joseph_update(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h: np.ndarray
         return UpdateResult(x, p, nis, False)
     k = pht @ s_inv
     x_new = x + k @ resid
-    x_new[PSI] = (x_new[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+    x_new[PSI] = wrap_angle(x_new[PSI])
     a = _eye(x.shape[0]) - k @ h
     # symmetric by construction up to rounding; EkfCore symmetrizes it periodically
     return UpdateResult(x_new, a @ p @ a.T + k @ r @ k.T, nis, True)
@@ -134,7 +134,8 @@ def joseph_apply(x: np.ndarray, p: np.ndarray, hp: np.ndarray, a_w: list[float]
 
 
 def _wrapped(x: np.ndarray) -> np.ndarray:
-    """``x`` with its heading wrapped to [-pi, pi) (in place; written only when outside)."""
+    """``x`` with its heading wrapped to [-pi, pi) (in place; written only when outside):
+    frames.wrap_angle on one float, without its array conversion, for the per-update path."""
     v = x.item(PSI)
     if not -math.pi <= v < math.pi:
         x[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
