@@ -2,6 +2,9 @@
 
 All geometry is in the tractor frame (paper Section IV): origin on the ground under the
 centre of the rear axle, x forward, y left, z up, metres. Angles are radians.
+
+One cohesive thing: the typed configuration records and their one JSON reading and writing
+(bounded by :func:`agrinav.jsontext.parse_json`).
 """
 
 from __future__ import annotations

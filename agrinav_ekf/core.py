@@ -1,5 +1,9 @@
 """One EKF step at a time: the predict and the per-measurement updates that the batch and
-the streaming modes share, and the start-up from the first fixes."""
+the streaming modes share, and the start-up from the first fixes.
+
+One cohesive thing: the filter's state and the operations on it; its size is the unrolled
+fast paths, which :mod:`agrinav_ekf.reference` holds to the readable paper form in the tests.
+"""
 
 from __future__ import annotations
 

@@ -5,6 +5,9 @@ only through ``Rz(psi)`` on the input, so the IMU samples between two epochs are
 once for the whole run with cumulative sums (:func:`~agrinav_ekf.model.cumulative_inputs`)
 and each predict is one closed-form segment step. Only the per-measurement update is a
 Python loop.
+
+One cohesive thing: the batch pass (its schedule of measurements and its outputs); the
+steps are :mod:`agrinav_ekf.core`'s, the equations :mod:`agrinav_ekf.model`'s.
 """
 
 from __future__ import annotations

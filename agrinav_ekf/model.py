@@ -18,6 +18,8 @@ Measurement functions, eq. (15), each returning the predicted measurement and it
   which is what is done here, so that the dependence on psi is linearized too.
 - GPS course and magnetometer heading: ``psi`` (minus the yaw turned during the course
   delay; plus pi when reversing) and eq. (15)'s ``atan2(v_y, v_x)``.
+
+One cohesive thing: the model of one paper section, state to measurement functions.
 """
 
 from __future__ import annotations

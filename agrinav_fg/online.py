@@ -18,6 +18,9 @@ keyframe's timestamp, so keys leave the window together with the factors that ho
 If GTSAM throws (an indeterminate system after a long outage, say) the engine starts a fresh
 smoother from the last good state with priors on everything and counts the reset; if even
 that fails it waits to re-initialize from the next GPS fixes. It never raises on data.
+
+One cohesive thing: the engine's schedule and its recovery share one state; the factors,
+keys, IMU buffer, delay fit, start-up and integrity monitor are their own modules.
 """
 
 from __future__ import annotations

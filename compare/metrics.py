@@ -14,6 +14,8 @@
 
 Times are float seconds (any common origin); positions are East/North(/Up) metres in one
 projected frame.
+
+One cohesive thing: every score the reports print, and nothing else.
 """
 
 from __future__ import annotations

@@ -5,6 +5,9 @@ EKF and smoothers beside the paper's published Table III (mean and spread over s
 Acceptance (issue 6): per drive, the EKF's relative improvement within 10 percentage points
 of the paper's or better, and the smoother's (``fg``) at least every EKF's. The report says
 plainly where a figure falls short and, from the measured figures, why.
+
+One suite: its drive table, runner and report belong together (the shared spread is
+:mod:`compare.suite`).
 """
 
 from __future__ import annotations

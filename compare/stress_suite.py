@@ -16,6 +16,9 @@ constrained EKF tuning 20 m; and every reset is reported: the back end's integri
 does not explain (more than :data:`compare.acceptance.JUMP_M`), with no event within
 :data:`compare.acceptance.JUMP_EVENT_WINDOW_S` and not where fixes return after an outage,
 counts as an unreported reset.
+
+One suite: its drive table, runner and report belong together (the shared spread and
+acceptance live in :mod:`compare.suite` and :mod:`compare.acceptance`).
 """
 
 from __future__ import annotations

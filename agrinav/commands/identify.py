@@ -14,15 +14,8 @@ import numpy as np
 from agrinav.atomic import write_text_atomic
 from agrinav.console import EXIT_OK, summary, warn
 from agrinav.errors import InputError
-from agrinav.identify import (
-    DEFAULT_MAX_GAP_S,
-    DEFAULT_ORDER,
-    Identification,
-    ReferenceComparison,
-    identify_receiver,
-    is_moving,
-    reference_error,
-)
+from agrinav.identify import DEFAULT_MAX_GAP_S, DEFAULT_ORDER, Identification, identify_receiver
+from agrinav.reference_error import ReferenceComparison, is_moving, reference_error
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -14,6 +14,9 @@ axes: the mounting rotation of the vehicle JSON is applied later, by preprocessi
 Rows are never dropped silently: a wrong number of columns, an unparsable number, a
 non-finite or empty required value, time going backwards or repeating are counted per
 reason in the :class:`~agrinav.importers.report.FileReport`.
+
+One module for one format: the three files share the header, unit and row-counting rules
+that are spelled out here once.
 """
 
 from __future__ import annotations

@@ -26,6 +26,8 @@ Nothing is dropped silently: bad checksums, wrong field counts, unparsable numbe
 non-NMEA lines, sentences of types not used here, epochs without a fix, velocities without a
 course, and epochs whose time goes backwards or repeats are all counted in
 :class:`NmeaReport`.
+
+One cohesive thing: the decoder of one format (sentence checks, epoch grouping, dating).
 """
 
 from __future__ import annotations

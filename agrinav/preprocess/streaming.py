@@ -14,6 +14,9 @@ messages the output agrees with ``build_stream`` except:
   interval (batch: the median interval); the first IMU sample is then returned together
   with the second;
 - the CRS, when not given, is the UTM zone of the first usable fix that arrives.
+
+One class with the state of one running front end; its steps call the batch path's named
+equations (eq. (8)-(10) of :mod:`agrinav.preprocess.imu`), so it is kept whole.
 """
 
 from __future__ import annotations

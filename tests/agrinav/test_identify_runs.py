@@ -10,13 +10,12 @@ import pytest
 
 from agrinav.cli import main
 from agrinav.config import load_receiver
-from agrinav.identify import (
-    identify_receiver,
+from agrinav.identify import identify_receiver, time_constants
+from agrinav.reference_error import (
     is_moving,
     reference_at,
     reference_error,
     reference_time_offset_s,
-    time_constants,
 )
 from agrinav.runformat import write_run
 from agrinav.sim import simulate
