@@ -27,6 +27,8 @@ smoothed from the fixes themselves keeps exactly the slow error that is to be fo
 
 All functions here are pure: arrays in, typed results out; the CLI reads the files (the
 generic receiver's figures for what is not identified are loaded when none are given).
+One cohesive thing: the subspace identification of one error series and its writing as a
+receiver model.
 """
 
 from __future__ import annotations
