@@ -75,6 +75,7 @@ class WindowSolver:
     def clear(self) -> None:
         """No smoother until the next :meth:`restart`."""
         self._smoother: gtsam.IncrementalFixedLagSmoother | None = None
+        self._theta: gtsam.Values | None = None
         self._sigma_en_m = np.full(2, np.nan)  # the last marginal sigma and its time
         self._sigma_t_s = -math.inf
         self._heading_sigma = float("nan")
@@ -83,6 +84,11 @@ class WindowSolver:
         """A fresh smoother (its first keyframe gets a fresh sigma)."""
         self._smoother = gtsam.IncrementalFixedLagSmoother(
             self.cfg.lag_s, isam_params(self.cfg, self._colored_dim))
+        # ISAM2 hands every CustomFactor callback its linearization point; pybind11 copies a
+        # C++ Values it holds no Python wrapper for (the whole window, per factor and
+        # linearization), and passes the existing wrapper when there is one. This is that
+        # wrapper: a live reference to ISAM2's own Values, held as long as the smoother
+        self._theta = self._smoother.getLinearizationPoint()
         self._sigma_t_s = -math.inf
         self._heading_sigma = float("nan")
 
