@@ -17,6 +17,7 @@ from agrinav.frames import wrap_angle
 from agrinav.trajectory import BackendEvent, EventKind
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.integrity import Action, NisMonitor, Verdict
+from agrinav_ekf.kernels import sandwich, speed_update
 from agrinav_ekf.model import (
     NAV,
     PSI,
@@ -33,9 +34,7 @@ from agrinav_ekf.model import (
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    joseph3_weights,
     joseph_update_rows,
-    nis3_var,
 )
 
 _C0 = SPEED_COLS.start
@@ -306,8 +305,7 @@ class EkfCore:
         # the start half of the heading noise (and any extra, all at the start)
         p[PSI, PSI] += (0.5 * k * self.q_psi + self.q_psi_extra) * t_s
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
-        p = f.dot(p).dot(f.T)  # ndarray.dot: cheaper than np.dot's dispatch at this size
-        p += q0
+        p = sandwich(f, p, q0)  # F P F^T + Q0, compiled (agrinav_ekf.kernels)
         if k != 1.0:  # integrity: the (p, v, psi) noise scaled
             p[:NAV, :NAV] += (k - 1.0) * q0[:NAV, :NAV]
         if self.q_pos_speed:  # EkfConfig.q_pos_per_speed: horizontal noise grows with v
@@ -652,55 +650,18 @@ class EkfCore:
         ratio known before this pair (as the streaming path, which sees the wheel first);
         a radar reading that passes the gate then updates the ratio (gated spikes do not).
         """
-        # the filter's hottest path (10 pairs per simulated second): scalar math on Python
-        # floats, and numpy only on (3, n) blocks, where the call overhead is the cost
-        p = self.p
-        xl = self.x.tolist()
-        (z0, z1, z2), rows = forward_speed_rows(xl[3], xl[4], xl[5], xl[PSI], roll_rad,
-                                                pitch_rad)
-        hb = np.array(rows)  # H is zero outside the v and psi columns
-        hp = hb.dot(p[SPEED_COLS])  # H P
-        # M = H P H^T (upper triangle) from H P's v, psi columns: scalar math is cheaper
-        # than two more numpy calls
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = hp[:, SPEED_COLS].tolist()
-        (h0, h1, h2, h3), (k0, k1, k2, k3), (l0, l1, l2, l3) = rows
-        m0 = a0 * h0 + a1 * h1 + a2 * h2 + a3 * h3
-        m1 = a0 * k0 + a1 * k1 + a2 * k2 + a3 * k3
-        m2 = a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3
-        m4 = b0 * k0 + b1 * k1 + b2 * k2 + b3 * k3
-        m5 = b0 * l0 + b1 * l1 + b2 * l2 + b3 * l3
-        m8 = c0 * l0 + c1 * l1 + c2 * l2 + c3 * l3
-        gate = self.gate_speed
-        ok_w = ok_r = False
-        if wheel_mps is not None:
+        # the filter's hottest path (10 pairs per simulated second): the gates and the
+        # Joseph update compiled (agrinav_ekf.kernels.speed_update), the policy here
+        has_w, has_r = wheel_mps is not None, radar_mps is not None
+        vw = 0.0
+        if has_w:
             wheel_mps, vw = self._wheel_corrected(wheel_mps)
-            rw0 = wheel_mps - z0
-            ok_w = nis3_var(m0, m1, m2, m4, m5, m8, vw, rw0, -z1, -z2) <= gate  # NaN: False
-        if radar_mps is not None:
-            vr = self.var_radar
-            rr0 = radar_mps * self.speed_scale - z0
-            ok_r = nis3_var(m0, m1, m2, m4, m5, m8, vr, rr0, -z1, -z2) <= gate
-        if ok_w and ok_r:
-            iw, ir = 1.0 / vw, 1.0 / vr
-            var = 1.0 / (iw + ir)
-            r0 = (iw * rw0 + ir * rr0) * var
-        elif ok_w:
-            r0, var = rw0, vw
-        elif ok_r:
-            r0, var = rr0, vr
-        a_w = (joseph3_weights(m0 + var, m1, m2, m4 + var, m5, m8 + var, r0, -z1, -z2)
-               if ok_w or ok_r else None)
-        if a_w is None:  # nothing passed, or the fused S is not PD: nothing is used
-            ok_w = ok_r = False
-        else:
-            # joseph_apply, inlined: [S^-1 resid; W] in one array, (H P)^T times it
-            g = np.array(a_w).reshape(4, 3).dot(hp)
-            x = self.x + g[0]
-            v = x.item(PSI)
-            if not -math.pi <= v < math.pi:  # frames.wrap_angle on one float
-                x[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
-            self.x = x
-            p = self.p = p - hp.T.dot(g[1:])  # the Joseph form (joseph_gain_block)
+        x, p, ok_w, ok_r = speed_update(
+            self.x, self.p, roll_rad, pitch_rad, wheel_mps if has_w else 0.0, vw, has_w,
+            radar_mps * self.speed_scale if has_r else 0.0, self.var_radar, has_r,
+            self.gate_speed)
+        if ok_w or ok_r:
+            self.x, self.p = x, p
             n = self._n_updates = self._n_updates + 1  # _after_update, inlined
             if n % 64 == 0 or not p.item(0) > 0:
                 self.p = ensure_pd(p)

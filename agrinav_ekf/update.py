@@ -233,25 +233,6 @@ def sym_weights(m: list[list[float]], r_diag: list[float], resid: list[float]
     raise ValueError(f"sym_weights takes 1 to 3 rows, not {k}")
 
 
-def nis3_var(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
-             var: float, r0: float, r1: float, r2: float) -> float:
-    """``r^T S^-1 r`` for ``S = M + var I`` (M symmetric 3x3 as its upper triangle, ``var``
-    added to the diagonal), by the adjugate without forming the inverse; NaN when S is not
-    positive definite (so that a gate rejects it)."""
-    s00 += var
-    s11 += var
-    s22 += var
-    c0 = s11 * s22 - s12 * s12
-    c1 = s02 * s12 - s01 * s22
-    c2 = s01 * s12 - s02 * s11
-    c8 = s00 * s11 - s01 * s01
-    det = s00 * c0 + s01 * c1 + s02 * c2
-    if not (det > 0.0 and s00 > 0.0 and c8 > 0.0):
-        return math.nan
-    return (c0 * r0 * r0 + (s00 * s22 - s02 * s02) * r1 * r1 + c8 * r2 * r2
-            + 2.0 * (c1 * r0 * r1 + c2 * r0 * r2 + (s01 * s02 - s00 * s12) * r1 * r2)) / det
-
-
 def joseph3_weights(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
                     r0: float, r1: float, r2: float) -> list[float] | None:
     """For the symmetric 3x3 ``S = [[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]]``

@@ -1,6 +1,7 @@
 """Benchmark: the batch EKF over one simulated hour, and the same model through filterpy.
 
-Run by hand: ``.venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s S]``.
+Run by hand: ``nice -n 10 .venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s S]
+[--baseline REF | --no-baseline]``.
 
 1. ``parallel-ii`` simulated for an hour (100 Hz IMU, 1 Hz GPS, 10 Hz wheel and radar),
    preprocessed by the front end; ``EkfBackend().run`` and ``EkfBackend(smooth=True).run``
@@ -12,6 +13,10 @@ Run by hand: ``.venv/bin/python benchmarks/bench_ekf.py [--duration S] [--peer-s
    gating, no course rows). It runs over the first ``--peer-s`` seconds and its real-time
    factor is over that span.
 3. A plain numpy predict loop (P = F P F^T + Q at 100 Hz, F fixed), DESIGN.md's other peer.
+4. The baseline: step 1 for ``git archive REF`` (default: before the compiled kernels) in a
+   child process with the same interpreter (``PYTHONPATH``, as ``bench_end_to_end.py``),
+   side by side with today's code run the same way, and the largest difference of the two
+   trees' positions.
 
 Prints the figures, the ratios side by side, and the machine's load average (the 2 cores
 are shared: a loaded machine gives lower factors; the CPU-time factor is less affected).
@@ -20,14 +25,23 @@ are shared: a loaded machine gives lower factors; the CPU-time factor is less af
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+if "--child" not in sys.argv:  # a child measures the tree on its PYTHONPATH
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+BASELINE = "6c138ff"
+"""main before issue 15's back-end speed work (the EKF without compiled kernels)."""
+
+from bench_end_to_end import baseline_tree  # noqa: E402
 
 from agrinav.preprocess import build_stream  # noqa: E402
 from agrinav.runformat import ReadReport, Run  # noqa: E402
@@ -144,37 +158,101 @@ def numpy_predict_loop(n: int) -> float:
     return time.perf_counter() - start
 
 
+def _sim_stream(duration_s: float):
+    sim = simulate("parallel-ii", duration_s, seed=1)
+    run = Run("bench", sim.vehicle, sim.topics, sim.metadata, ReadReport())
+    return build_stream(run, crs=sim.crs)
+
+
+def _time_backends(stream, repeat: int) -> tuple[dict, object]:
+    """Best-of-``repeat`` wall and CPU s of the batch EKF and batch + RTS (after one warm-up
+    run: imports, compiled-kernel loading), and the batch trajectory."""
+    EkfBackend().run(stream)
+    timings, traj = {}, None
+    for smooth in (False, True):
+        walls, cpus = [], []
+        for _ in range(max(repeat, 1)):
+            t, c = time.perf_counter(), time.process_time()
+            out = EkfBackend(smooth=smooth).run(stream)
+            walls.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
+        timings["rts" if smooth else "batch"] = (min(walls), min(cpus), walls)
+        if not smooth:
+            traj = out
+    return timings, traj
+
+
+def child(args: argparse.Namespace) -> None:
+    """One tree (on PYTHONPATH): its timings as a JSON line, its positions into a file."""
+    import agrinav_ekf
+
+    stream = _sim_stream(args.duration)
+    timings, traj = _time_backends(stream, args.repeat)
+    np.save(args.positions, traj.pos_enu_m)
+    print(json.dumps({"file": agrinav_ekf.__file__, "timings": timings,
+                      "span_s": float(traj.t_s[-1] - traj.t_s[0])}))
+
+
+def side_by_side(args: argparse.Namespace, np_rtf: float, np_rtf_cpu: float) -> None:
+    """The batch EKF of the baseline tree and of today's, each in a child process."""
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        repo = Path(__file__).resolve().parents[1]
+        trees = {"baseline": baseline_tree(args.baseline, tmp / "baseline"), "now": repo}
+        docs = {}
+        for label, tree in trees.items():
+            proc = subprocess.run(
+                [sys.executable, str(Path(__file__).resolve()), "--child", "--duration",
+                 f"{args.duration:g}", "--repeat", str(args.repeat), "--positions",
+                 str(tmp / f"{label}.npy")], env=dict(os.environ, PYTHONPATH=str(tree)),
+                capture_output=True, text=True, cwd=tree)
+            if proc.returncode != 0:
+                raise SystemExit(f"{tree}: the child failed:\n{proc.stderr[-3000:]}")
+            docs[label] = json.loads(proc.stdout.strip().splitlines()[-1])
+            if not docs[label]["file"].startswith(str(tree)):
+                raise SystemExit(f"the child imported {docs[label]['file']}, not {tree}")
+        d = np.abs(np.load(tmp / "baseline.npy") - np.load(tmp / "now.npy")).max()
+    span = docs["now"]["span_s"]
+    print(f"\nbaseline {args.baseline} and today's code side by side (child processes, best "
+          f"of {args.repeat}); positions differ by at most {d:.1e} m")
+    print(f"{'':30s}{'baseline x':>12s}{'(CPU)':>8s}{'now x':>10s}{'(CPU)':>8s}"
+          f"{'now/base CPU':>14s}{'now/numpy CPU':>15s}")
+    for key, name in (("batch", "agrinav_ekf batch"), ("rts", "agrinav_ekf batch + RTS")):
+        bw, bc, _ = docs["baseline"]["timings"][key]
+        nw, nc, _ = docs["now"]["timings"][key]
+        print(f"{name:30s}{span / bw:12,.0f}{span / bc:8,.0f}{span / nw:10,.0f}"
+              f"{span / nc:8,.0f}{bc / nc:13.2f}x{span / nc / np_rtf_cpu:14.2f}x")
+    print(f"{'numpy predict loop':30s}{'':12s}{'':8s}{np_rtf:10,.0f}{np_rtf_cpu:8,.0f}")
+    print("issue 15.4 target: the batch EKF at least 2x the numpy predict-only loop "
+          f"(CPU): now {span / docs['now']['timings']['batch'][1] / np_rtf_cpu:.2f}x, "
+          f"baseline {span / docs['baseline']['timings']['batch'][1] / np_rtf_cpu:.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3600.0, help="simulated s (3600)")
     ap.add_argument("--peer-s", type=float, default=600.0,
                     help="span of the filterpy peer run, s (600)")
     ap.add_argument("--repeat", type=int, default=2, help="EKF timing repeats (best of)")
+    ap.add_argument("--baseline", default=BASELINE, help=f"git ref (default {BASELINE})")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the side by side")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--positions", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        child(args)
+        return
 
     t = time.perf_counter()
-    sim = simulate("parallel-ii", args.duration, seed=1)
-    run = Run("bench", sim.vehicle, sim.topics, sim.metadata, ReadReport())
-    stream = build_stream(run, crs=sim.crs)
+    stream = _sim_stream(args.duration)
     print(f"simulated + preprocessed {args.duration:.0f} s of parallel-ii in "
           f"{time.perf_counter() - t:.1f} s: {len(stream.imu)} IMU samples, "
           f"{len(stream.gps_pos)} fixes, {len(stream.wheel)} wheel, {len(stream.radar)} radar")
 
     load0 = os.getloadavg()
-    span, batch_traj = 0.0, None
-    timings = {}
-    for smooth in (False, True):
-        walls, cpus = [], []
-        for _ in range(max(args.repeat, 1)):
-            t, c = time.perf_counter(), time.process_time()
-            traj = EkfBackend(smooth=smooth).run(stream)
-            walls.append(time.perf_counter() - t)
-            cpus.append(time.process_time() - c)
-        timings[smooth] = (min(walls), min(cpus), walls)
-        if not smooth:
-            span = float(traj.t_s[-1] - traj.t_s[0])
-            batch_traj = traj
-    traj = batch_traj
+    timings, traj = _time_backends(stream, args.repeat)
+    timings = {False: timings["batch"], True: timings["rts"]}
+    span = float(traj.t_s[-1] - traj.t_s[0])
     for smooth, name in ((False, "agrinav_ekf batch"), (True, "agrinav_ekf batch + RTS")):
         w, c, ws = timings[smooth]
         print(f"{name}: {w:.2f} s wall for {span:.0f} s -> {span / w:,.0f}x real time "
@@ -219,6 +297,8 @@ def main() -> None:
           f"CPU per hour); DESIGN.md's peers: {rtf / peer_rtf:.1f}x filterpy on the same "
           f"model, {rtf / np_rtf:.2f}x a predict-only numpy loop; load average "
           f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end, {os.cpu_count()} cores")
+    if not args.no_baseline:
+        side_by_side(args, np_rtf, np_rtf_cpu)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,68 @@
+"""The compiled kernels (agrinav_ekf.kernels) against the readable dense forms of the same
+numbers: ``F P F^T + Q`` and eq. (6)-(7)'s speed update through ``h_forward_speed`` and the
+dense Joseph update (the forward-pass tests in test_ekf_fastpath.py hold them node by
+node over whole runs)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agrinav_ekf.kernels import sandwich, speed_update
+from agrinav_ekf.model import StateLayout, h_forward_speed
+from agrinav_ekf.update import chi2_gate, joseph_update, nis_of
+
+
+def _spd(rng, n):
+    a = rng.normal(size=(n, n))
+    return a @ a.T + n * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [7, 13])
+def test_sandwich_is_f_p_ft_plus_q(n):
+    rng = np.random.default_rng(1)
+    f = np.eye(n)
+    f[0, 3] = f[1, 4] = f[2, 5] = 0.1
+    f[:5, 6] = rng.normal(size=5)
+    if n > 7:
+        f[7:10, 7:10] = rng.normal(size=(3, 3))
+    p, q = _spd(rng, n), np.diag(rng.uniform(0.1, 1.0, n))
+    assert np.allclose(sandwich(f, p, q), f @ p @ f.T + q, rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("wheel, radar", [(2.1, 2.05), (2.1, None), (None, 1.9),
+                                          (2.1, 9.0)])
+def test_speed_update_is_the_dense_joseph_update(wheel, radar):
+    rng = np.random.default_rng(2)
+    lay = StateLayout(None, bias=True)  # 11 states: the kernel is not tied to 13
+    x = np.zeros(lay.n)
+    x[3:6] = [1.5, 1.2, 0.05]
+    x[6] = 0.7
+    p = _spd(rng, lay.n) * 1e-2
+    roll, pitch, vw, vr = 0.03, -0.02, 0.04, 0.01
+    gate = chi2_gate(0.999, 3)
+    xk, pk, ok_w, ok_r = speed_update(x, p, roll, pitch, wheel or 0.0, vw,
+                                      wheel is not None, radar or 0.0, vr,
+                                      radar is not None, gate)
+    z, h = h_forward_speed(x, roll, pitch, lay)
+    # each gated on its own, those that pass in one joint update (diagonal R)
+    rows = []
+    for v, var in ((wheel, vw), (radar, vr)):
+        if v is not None:
+            resid = np.array([v, 0.0, 0.0]) - z
+            rows.append((resid, var, nis_of(p, resid, h, var * np.eye(3)) <= gate))
+    assert [ok for _, _, ok in rows] == [o for o, v in ((ok_w, wheel), (ok_r, radar))
+                                          if v is not None]
+    used = [(r, v) for r, v, ok in rows if ok]
+    assert radar != 9.0 or not ok_r  # a 7 m/s spike is gated out
+    if not used:
+        assert xk is x and pk is p
+        return
+    res = joseph_update(x, p, np.concatenate([r for r, _ in used]),
+                        np.vstack([h] * len(used)),
+                        np.diag(np.repeat([v for _, v in used], 3)), math.inf)
+    assert np.allclose(xk, res.x, rtol=0, atol=1e-12)
+    assert np.allclose(pk, res.p, rtol=1e-10, atol=1e-14)
+    assert xk is not x and pk is not p  # new arrays: the caller's are not written
