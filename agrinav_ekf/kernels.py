@@ -2,7 +2,7 @@
 ``F P F^T + Q`` and the wheel/radar speed update. Each computes the same numbers as the
 readable form in :mod:`agrinav_ekf.reference` (``transition``/``process_noise`` with a dense
 ``F P F^T + Q``; eq. (6)-(7)'s ``h_forward_speed`` with the dense Joseph update), which the
-tests hold them to node by node (tests/agrinav_ekf/test_ekf_fastpath.py).
+tests hold them to node by node (tests/agrinav_ekf/test_fastpath.py).
 
 Why compiled: per node the filter does a few hundred flops on 13 x 13 arrays, where each
 numpy call costs more than its arithmetic; the predict and the speed update were 60 % of

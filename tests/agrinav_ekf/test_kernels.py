@@ -1,6 +1,6 @@
 """The compiled kernels (agrinav_ekf.kernels) against the readable dense forms of the same
 numbers: ``F P F^T + Q`` and eq. (6)-(7)'s speed update through ``h_forward_speed`` and the
-dense Joseph update (the forward-pass tests in test_ekf_fastpath.py hold them node by
+dense Joseph update (the forward-pass tests in test_fastpath.py hold them node by
 node over whole runs)."""
 
 from __future__ import annotations
