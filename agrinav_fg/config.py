@@ -80,7 +80,9 @@ class FgConfig:
         gps_sigma_m: white horizontal sigma, m (None: the receiver's white_noise_sigma_m,
             0.3 m at mean HDOP). 0.6 is measured: on the five drives x three seeds (180 s)
             0.6 was 0.06 m better in mean relative CEP95 than 0.3 (the per-keyframe model
-            leaves some colored error unexplained; 1.2 trades the field drives for the road)
+            leaves some colored error unexplained; 1.2 trades the field drives for the road).
+            Either sigma holds at the middle of the receiver's HDOP range: a fix's is scaled
+            by its HDOP (GraphBuilder.hdop_factor; issue 11.3).
         gps_white_only_sigma_m: horizontal sigma when colored_noise is False, m (None: the
             receiver's stationary colored sigma combined with its white sigma).
         gps_up_sigma_m: vertical sigma, m (None: the receiver's altitude_sigma_m).

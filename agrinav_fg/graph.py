@@ -35,6 +35,10 @@ from agrinav_fg.colored import ColoredNoiseModel
 from agrinav_fg.config import FgConfig
 from agrinav_fg.keys import B, C, S, V, X
 
+MIN_HDOP_FACTOR = 0.5
+"""A fix's white sigma is at least this share of the model's (an HDOP far below the
+receiver's range is no licence to trust a fix more than twice as much)."""
+
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """3-vector cross product (np.cross costs ~10x more on 3-vectors)."""
@@ -160,6 +164,8 @@ class GraphBuilder:
         rate = rate_sigma_factor(cfg.keyframe_period_s, receiver.white_decorrelation_s) \
             if cfg.gps_thin_to_keyframes else 1.0
         self.gps_sigma_h = max(float(sig_h), 0.05) * rate
+        lo, hi = receiver.hdop_range
+        self.hdop_ref = max(0.5 * (float(lo) + float(hi)), 0.1)  # the HDOP of the white sigma
         self.gps_sigma_u = float(cfg.gps_up_sigma_m if cfg.gps_up_sigma_m is not None
                                  else max(receiver.altitude_sigma_m, 0.5))
         self.course_sigma = float(cfg.course_sigma_rad if cfg.course_sigma_rad is not None
@@ -318,13 +324,23 @@ class GraphBuilder:
 
     # ------------------------------------------------------------------ GPS
 
+    def hdop_factor(self, hdop: float) -> float:
+        """The white horizontal sigma's factor for a fix's HDOP (issue 11.3): the white
+        error is the DOP times the range noise, and the receiver model's white sigma holds
+        at the middle of its HDOP range; at least ``MIN_HDOP_FACTOR``; 1 without an HDOP
+        (NaN or not > 0)."""
+        if not hdop > 0.0 or not math.isfinite(hdop):
+            return 1.0
+        return max(hdop / self.hdop_ref, MIN_HDOP_FACTOR)
+
     def gps_position_factor(self, index: int, m: GpsPositionRecord,
                             extra_sigma_m: float = 0.0) -> gtsam.CustomFactor:
-        """A fix on keyframe ``index`` (antenna lever arm, colored-noise states); a stale
-        fix's sigma grows by 2 m per second of age; ``extra_sigma_m`` (m) is added to the
+        """A fix on keyframe ``index`` (antenna lever arm, colored-noise states); the white
+        horizontal sigma times :meth:`hdop_factor`; a stale fix's sigma grows by 2 m per
+        second of age; ``extra_sigma_m`` (m) is added to the
         horizontal sigma in quadrature (a fix moved to the keyframe's time)."""
-        sig_h = float(np.sqrt(self.gps_sigma_h ** 2 + (2.0 * m.age_s) ** 2
-                              + extra_sigma_m ** 2))
+        sig_h = float(np.sqrt((self.gps_sigma_h * self.hdop_factor(m.hdop)) ** 2
+                              + (2.0 * m.age_s) ** 2 + extra_sigma_m ** 2))
         col = self.colored
         return fac.gps_position_factor(
             X(index), C(index) if col is not None else None, self.l_ant,
