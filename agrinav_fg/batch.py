@@ -12,7 +12,7 @@ from agrinav.errors import EstimationError
 from agrinav.stream import MeasurementStream
 from agrinav.trajectory import Estimate, Trajectory
 from agrinav_fg.config import FgConfig
-from agrinav_fg.graph import KeyframeState, origin_estimate
+from agrinav_fg.graph import KeyframeState, origin_estimate, position_sigma_en_m
 from agrinav_fg.keys import V, X
 from agrinav_fg.online import FgStreaming
 
@@ -78,6 +78,23 @@ def smooth_full_graph(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
     return vals, iterations, e0, err
 
 
+def smoothed_sigmas_en_m(graph: gtsam.NonlinearFactorGraph, vals: gtsam.Values,
+                         indices: list[int]) -> np.ndarray | None:
+    """East/North position sigmas (m, (K, 2)) of keyframes ``indices`` from the whole-run
+    graph's marginals at ``vals`` (its optimum); None when the linear system cannot be
+    factored. The graph is linearized here, not in GTSAM's Marginals (whose C++
+    linearization hands every CustomFactor callback a copy of the whole Values; see
+    :func:`smooth_full_graph`)."""
+    try:
+        marg = gtsam.Marginals(graph.linearize(vals), vals)
+        out = np.empty((len(indices), 2))
+        for k, i in enumerate(indices):
+            out[k] = position_sigma_en_m(vals.atPose3(X(i)), marg.marginalCovariance(X(i)))
+    except RuntimeError:
+        return None
+    return out
+
+
 class FgBackend:
     """Batch interface of the smoother (``fg`` online fixed-lag, ``fg-batch`` smoothed).
 
@@ -138,8 +155,15 @@ class FgBackend:
             return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, eng.estimates,
                                               tuple(eng.events))
         r_imu = np.asarray(stream.vehicle.imu_lever_arm_m, dtype=float)
-        ests = [_smoothed_estimate(kf, vals, at, r_imu) for kf, at in
-                zip(rec.keyframes, eng.estimates, strict=True)]
+        # the smoothed estimate's own sigma (issue 11.8): the fixed-lag one, which saw only
+        # the past and lag_s of the future, overstated it (coverage of the 95 % ellipse
+        # 100 % on every real run)
+        sig = smoothed_sigmas_en_m(rec.graph, vals, [kf.index for kf in rec.keyframes]) \
+            if self.config.marginal_sigma else None
+        if sig is None and self.config.marginal_sigma:
+            counts["batch marginals failed: fixed-lag sigmas reported"] = 1
+        ests = [_smoothed_estimate(kf, vals, at, r_imu, None if sig is None else sig[k])
+                for k, (kf, at) in enumerate(zip(rec.keyframes, eng.estimates, strict=True))]
         self.report = FgRunReport(len(ests), eng.resets, counts, iters, e0, e1,
                                   _delay_of(eng))
         return Trajectory.from_estimates(self.name, stream.t0_ns, stream.crs, ests,
@@ -151,11 +175,12 @@ def _delay_of(eng: FgStreaming) -> float | None:
 
 
 def _smoothed_estimate(kf: KeyframeState, vals: gtsam.Values, at_time: Estimate,
-                       imu_lever_arm_m: np.ndarray) -> Estimate:
-    """A keyframe's smoothed estimate; sigma is the fixed-lag one (an upper bound)."""
+                       imu_lever_arm_m: np.ndarray, sigma_en_m: np.ndarray | None) -> Estimate:
+    """A keyframe's smoothed estimate with its smoothed sigma (m; None: the fixed-lag one,
+    an upper bound)."""
     i = kf.index
     st = KeyframeState(i, kf.t_s, vals.atPose3(X(i)),
                        np.asarray(vals.atVector(V(i)), dtype=float), kf.bias, kf.colored,
-                       kf.omega_radps, kf.sigma_en_m)
+                       kf.omega_radps, kf.sigma_en_m if sigma_en_m is None else sigma_en_m)
     return origin_estimate(st, imu_lever_arm_m, at_time.dead_reckoning,
                            bool(np.isfinite(at_time.heading_rad)))

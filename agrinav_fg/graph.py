@@ -135,6 +135,14 @@ def origin_estimate(st: KeyframeState, imu_lever_arm_m: np.ndarray,
                     bool(dead_reckoning))
 
 
+def position_sigma_en_m(pose: gtsam.Pose3, cov: np.ndarray) -> np.ndarray:
+    """East/North sigma (m, (2,)) of a pose's marginal covariance ``cov`` (6 x 6, GTSAM's
+    tangent: rotation then translation in body axes)."""
+    r = pose.rotation().matrix()
+    c_enu = r @ cov[3:, 3:] @ r.T
+    return np.sqrt(np.maximum(np.diag(c_enu)[:2], 0.0))
+
+
 def _diag(sigmas: list[float]) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Diagonal.Sigmas(np.array(sigmas))
 
