@@ -143,6 +143,17 @@ class FgConfig:
             Re-measured after the GPS velocity got its along/across noise and the lever-arm
             rates lost the gyro bias: 0.1 and 0.3 are still worse on the road (+0.6 and
             +0.4 m at seed 3) and no better on the field drives.
+        nhc_lateral_dr_sigma_mps: the lateral sigma (m/s) once a fix is late (the attitude's
+            "with fixes" test, attitude_aided_periods; not at a chain's first keyframe,
+            which holds a fix): without fixes the delayed GPS velocity no longer pulls the
+            heading, and a wheeled vehicle hardly slips sideways. At 1.0 the velocity a turn
+            left in the IMU's integration (an accelerometer scale error times the turn's
+            lateral acceleration) stayed after the turn and drove the track sideways.
+            Largest error in the 30 s outage, 1.0 / 0.3 / 0.2 / 0.1 m/s: stress
+            car-streets-outage 10000 17.5 / 12.4 / 10.6 / 9.7 m, 10001 21.1 / 12.0 / 9.6 /
+            6.9 m; the hand-held walk 16.7 / 15.0 / 14.7 / 13.3 m; but the slow rover
+            (canada-rover-hi204e-outage, 0.3 m/s) 8.2 / 7.9 / 8.8 / 12.0 m: 0.2 holds a car
+            and leaves a rover's slip some room.
         zupt: zero velocity at standstill, always (in place of the keyframe's speed and
             non-holonomic rows: all three body axes at the origin, zupt_sigma_mps): a
             keyframe is still when every speed sensor's mean since the last keyframe is
@@ -264,6 +275,7 @@ class FgConfig:
     speed_scale_sigma: float = 0.02
     radar_scale_sigma: float | None = None
     nhc_lateral_sigma_mps: float = 1.0
+    nhc_lateral_dr_sigma_mps: float = 0.2
     nhc_vertical_sigma_mps: float = 0.1
     zupt: bool = True
     zupt_sigma_mps: float = 0.02

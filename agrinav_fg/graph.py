@@ -89,6 +89,7 @@ class UnaryInputs:
     mag_heading_rad: float | None
     still: bool = False  # at standstill: zero velocity on all three body axes
     attitude_sigma_rad: float | None = None  # the roll/pitch sigma (None: FgConfig's)
+    nhc_lateral_sigma_mps: float | None = None  # the lateral NHC sigma (None: FgConfig's)
 
 
 def speed_rows(samples_by_source: dict[SpeedSource, list[tuple[float, float]]], t_s: float,
@@ -320,7 +321,9 @@ class GraphBuilder:
             n_speed = len(rows)
             rows += [1, 2]
             meas += [0.0, 0.0]
-            sig += [cfg.nhc_lateral_sigma_mps, cfg.nhc_vertical_sigma_mps]
+            lat = cfg.nhc_lateral_sigma_mps if inputs.nhc_lateral_sigma_mps is None \
+                else inputs.nhc_lateral_sigma_mps
+            sig += [lat, cfg.nhc_vertical_sigma_mps]
         scaled = st.speed_scale is not None and n_speed > 0
         f.add(fac.body_velocity_factor(
             xs, vs, cross3(st.omega_radps, -self.r_imu), rows, np.array(meas),

@@ -575,15 +575,22 @@ class FgStreaming:
         mem = max(cfg.attitude_filter_memory_s, dt)
         self._acc_lp += min(dt / mem, 1.0) * (acc_body[:2] - self._acc_lp)
         acc = float(np.hypot(*self._acc_lp))
-        aided_s = min(cfg.attitude_aided_periods * max(dt, self._fix_gap_s),
-                      cfg.dead_reckoning_after_s)
-        if st.t_s - self._last_gps_used_t <= aided_s:
+        if self._aided(st.t_s):
             # with fixes (and their velocities) the tilt is pinned anyway, and the
             # hand-held walk scored better with the tight factor there
             return cfg.attitude_sigma_rad
         return min(math.hypot(cfg.attitude_sigma_rad,
                               math.sqrt(mem / dt) * acc / _GRAVITY_MPS2),
                    max(cfg.attitude_max_sigma_rad, cfg.attitude_sigma_rad))
+
+    def _aided(self, t_s: float) -> bool:
+        """Is a keyframe at ``t_s`` still "with fixes": the last fix used at most
+        ``attitude_aided_periods`` fix intervals (the keyframe period or the receiver's last
+        fix gap, the longer) before it, and at most ``dead_reckoning_after_s``?"""
+        cfg = self.cfg
+        aided_s = min(cfg.attitude_aided_periods * max(cfg.keyframe_period_s, self._fix_gap_s),
+                      cfg.dead_reckoning_after_s)
+        return t_s - self._last_gps_used_t <= aided_s
 
     def _add_unary(self, op: OpenKeyframe, prev: KeyframeState | None = None) -> None:
         """Attitude, speeds with the non-holonomic constraint, magnetometer of ``op``
@@ -598,7 +605,9 @@ class FgStreaming:
         still = self.cfg.zupt and self._still(st.t_s, imu)
         inputs = UnaryInputs((imu.roll_rad, imu.pitch_rad) if imu is not None else None,
                              speed_rows(self._speed_acc, st.t_s, self.cfg), mag, still,
-                             self._attitude_sigma(prev, st, still))
+                             self._attitude_sigma(prev, st, still),
+                             None if prev is None or self._aided(st.t_s)
+                             else self.cfg.nhc_lateral_dr_sigma_mps)
         self._speed_acc = {}
         self.graph.add_unary(op.factors, st, self._imu.seen, inputs)
 
