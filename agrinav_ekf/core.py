@@ -16,7 +16,7 @@ from agrinav.config import VehicleConfig
 from agrinav.frames import wrap_angle
 from agrinav.trajectory import BackendEvent, EventKind
 from agrinav_ekf.config import EkfConfig
-from agrinav_ekf.integrity import Action, NisMonitor, Verdict
+from agrinav_ekf.integrity import Action, NisMonitor, Verdict, velocity_noise_q
 from agrinav_ekf.kernels import sandwich, speed_update
 from agrinav_ekf.model import (
     NAV,
@@ -230,6 +230,11 @@ class EkfCore:
         self.last_nis = math.nan  # NIS of the last gated update
         # integrity (agrinav_ekf.integrity): what it did since the batch last looked
         self.was_reset = False
+        # covariance the integrity added since the batch last looked (n, n), and the
+        # after-outage one as a velocity noise (start of the outage s, intensity m^2/s^3):
+        # the RTS pass takes both into its priors (agrinav_ekf.smoother)
+        self.prior_q: np.ndarray | None = None
+        self.outage_q: tuple[float, float] | None = None
         self._course_heading: tuple[float, float, float] | None = None  # t, psi, speed
         self.q_pos = np.square(np.asarray(config.q_pos_m, dtype=float))
         self.q_vel = np.square(np.asarray(config.q_vel_mps, dtype=float))
@@ -448,7 +453,10 @@ class EkfCore:
         if mon is not None:
             v = mon.add(self.last_nis, ok, after_outage)
             if v.action in (Action.INFLATE, Action.ADAPT):
-                self._inflate(v)
+                if after_outage and v.action is Action.INFLATE and mon.rejects == 1:
+                    self._inflate_outage(v, [p0 - z0, p1 - z1], h, r_diag)
+                else:
+                    self._inflate(v)
                 if not ok:  # the same fix against the inflated covariance
                     self.counts.bump("rejected", "gps_position", -1)
                     (z0, z1, z2), h = self._gps_position_model(roll_rad, pitch_rad)
@@ -479,6 +487,7 @@ class EkfCore:
         r = math.sqrt(k)
         new[:NAV, :] *= r
         new[:, :NAV] *= r
+        self._add_prior_q(new - self.p)
         self.p = new
         detail = v.detail
         if v.action is Action.ADAPT:
@@ -488,6 +497,34 @@ class EkfCore:
             self.q_scale = min(self.q_scale * k * k, self.cfg.max_inflation)
             detail += f": covariance x{k:.3g}, process noise x{self.q_scale:.3g} of Table I"
         self.events.append(BackendEvent(self.t_s, EventKind.INFLATION, detail))
+
+    def _add_prior_q(self, dq: np.ndarray) -> None:
+        self.prior_q = dq if self.prior_q is None else self.prior_q + dq
+
+    def _inflate_outage(self, v: Verdict, resid_en_m: list[float], h: np.ndarray,
+                        r_diag: list[float]) -> None:
+        """The first fix after dead reckoning is outside the gate: the dead reckoning
+        drifted faster than Table I's noise admits (an IMU's level-acceleration error
+        grows the position error with t^2). The drift is taken as a white velocity noise
+        of intensity ``q`` (m^2/s^3, East and North) over the ``T`` s since the last fix
+        used, so P grows by ``q [[T^3/3, T^2/2], [T^2/2, T]]`` per axis, with ``q`` such
+        that the predicted horizontal spread covers the fix's innovation (at most
+        ``max_inflation`` times Table I's velocity noise): the fix then
+        corrects the velocity as well as the position, and the RTS pass spreads the
+        correction over the outage (the shape of a drift), not back before it."""
+        t = max(self.t_s - self.last_gps_s, 1e-3)
+        hph = h[:2].dot(self.p).dot(h[:2].T)
+        s_h = 0.5 * (hph[0, 0] + hph[1, 1] + r_diag[0] + r_diag[1])  # per axis, m^2
+        need = 0.5 * (resid_en_m[0] ** 2 + resid_en_m[1] ** 2)
+        q_table = float(self.q_vel[:2].mean())  # Table I's, m^2/s^3
+        q = min(3.0 * max(need - s_h, 0.0) / t**3, self.cfg.max_inflation * q_table)
+        self.p = self.p + velocity_noise_q(self.layout.n, q, t)
+        self.outage_q = (self.last_gps_s, q)
+        self.events.append(BackendEvent(
+            self.t_s, EventKind.INFLATION,
+            f"{v.detail.split(': covariance')[0]}: {t:.0f} s of dead reckoning drifted "
+            f"{math.sqrt(2.0 * need):.0f} m, covariance grown as a velocity noise of "
+            f"{math.sqrt(q):.2g} m/s per sqrt(s) over it"))
 
     def _reset_from_fix(self, pos_enu_m: np.ndarray, hdop: float, vdop: float,
                         roll_rad: float, pitch_rad: float, v: Verdict) -> None:

@@ -13,7 +13,7 @@ steps are :mod:`agrinav_ekf.core`'s, the equations :mod:`agrinav_ekf.model`'s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -317,6 +317,14 @@ class ForwardPass:
         events: the integrity events, in time order.
         bias_inc: with the bias states, each segment's
             :class:`~agrinav_ekf.model.BiasIncrements` (index 0 unused), else None.
+        prior_q: node index -> the covariance (n, n) the integrity added at that node (an
+            inflation): RTS adds it to the node's prior, so that a correction the forward
+            pass did not carry across the inflation is not carried back across it either.
+        outage_q: (node index, start of the outage s, intensity m^2/s^3) of each
+            after-outage inflation (:meth:`~agrinav_ekf.core.EkfCore._inflate_outage`):
+            RTS spreads it over the outage's segments as a velocity noise.
+        measured: (M,) True at nodes that had measurements (a node without is a pure
+            prediction).
     """
 
     node_t_s: np.ndarray
@@ -338,6 +346,9 @@ class ForwardPass:
     q_scale: np.ndarray
     events: tuple[BackendEvent, ...]
     bias_inc: BiasIncrements | None = None
+    prior_q: dict[int, np.ndarray] = field(default_factory=dict)
+    outage_q: tuple[tuple[int, float, float], ...] = ()
+    measured: np.ndarray | None = None
 
 
 def fill_node_gaps(nodes_s: np.ndarray, ev_node: np.ndarray, max_gap_s: float
@@ -501,6 +512,10 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     p_post = np.zeros((m, n, n)) if keep else None
     restart = np.zeros(m, dtype=bool)
     q_scale_l = [1.0] * m
+    prior_q: dict[int, np.ndarray] = {}
+    outage_q: list[tuple[int, float, float]] = []
+    measured = np.zeros(m, dtype=bool)
+    measured[ev_node] = True
 
     dv_l, dp_l = dv.tolist(), dp.tolist()
     dt_l, dpsi_l, nodes_l = dt_s.tolist(), dpsi.tolist(), nodes.tolist()  # floats: cheaper
@@ -568,11 +583,17 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
         if core.was_reset:
             restart[j] = True
             core.was_reset = False
+        if core.prior_q is not None:
+            prior_q[j] = core.prior_q
+            core.prior_q = None
+        if core.outage_q is not None:
+            outage_q.append((j, *core.outage_q))
+            core.outage_q = None
     if mag_held:
         counts.bump("skipped", "magnetometer while the GPS course is used", mag_held)
     fp = ForwardPass(nodes, x_post, p_nav, last_gps, p_post, x_prior, dt_s, dpsi, dv, dp,
                      out_t, out_node, out_inc, counts, init, restart, np.array(q_scale_l),
-                     tuple(core.events), bias_inc)
+                     tuple(core.events), bias_inc, prior_q, tuple(outage_q), measured)
     return fp, core
 
 

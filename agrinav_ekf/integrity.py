@@ -14,7 +14,9 @@ gated out, and says when the filter's covariance is no longer believable:
 - **a run of rejections**: ``inflate_after`` in a row (one when the fix follows a
   stretch of dead reckoning: after an outage a rejected fix means the dead reckoning
   drifted, not the receiver) -> inflate the covariance so that the fix's innovation is
-  about as large as its new predicted spread, and use the fix at once;
+  about as large as its new predicted spread, and use the fix at once. After an outage the
+  inflation has the shape of the drift: a white velocity noise over the outage
+  (:func:`velocity_noise_q`), so that the fix corrects the velocity too;
 - **a window that is too large**: the sum of the last ``w`` NIS values of the updates used
   (each capped at the gate, so that one outlier counts no more than a gated fix) above the
   chi-square quantile of ``w * dof`` degrees of freedom, for a short and a long window ->
@@ -30,7 +32,9 @@ gated out, and says when the filter's covariance is no longer believable:
 Inflation scales the (p, v, psi) block of P by the factor and its cross terms with the
 other states by its square root (a congruence, so P stays positive definite): the filter's
 information about position, velocity and heading is discounted as a whole. Every
-inflation and reset becomes a :class:`~agrinav.trajectory.BackendEvent`.
+inflation and reset becomes a :class:`~agrinav.trajectory.BackendEvent`. The RTS pass
+(:mod:`agrinav_ekf.smoother`) takes every inflation into its priors: a correction the
+forward pass let in by discounting its past is not carried back into that past.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
+
+import numpy as np
 
 from agrinav_ekf.update import chi2_gate
 
@@ -164,3 +170,15 @@ class NisMonitor:
             if mean < self.dof:
                 return Verdict(Action.RELAX, max(mean / self.dof, 0.5))
         return NO_ACTION
+
+
+def velocity_noise_q(n: int, q_m2ps3: float, t_s: float) -> np.ndarray:
+    """(n, n) covariance of a white East/North velocity noise of intensity ``q_m2ps3``
+    (m^2/s^3) integrated over ``t_s`` s: ``q [[t^3/3, t^2/2], [t^2/2, t]]`` per axis on
+    (p_E, v_E) and (p_N, v_N)."""
+    dq = np.zeros((n, n))
+    for i in (0, 1):
+        dq[i, i] = q_m2ps3 * t_s**3 / 3.0
+        dq[i, i + 3] = dq[i + 3, i] = q_m2ps3 * t_s * t_s / 2.0
+        dq[i + 3, i + 3] = q_m2ps3 * t_s
+    return dq

@@ -197,3 +197,31 @@ def test_integrity_config_is_checked():
                 dict(wheel_scale_bounds=(1.1, 1.2)), dict(speed_scale_bounds=(0.0, 1.1))):
         with pytest.raises(ConfigError):
             replace(EkfConfig(), **bad)
+
+
+def test_rts_keeps_an_after_outage_correction_inside_the_outage(synth, synth_truth_at,
+                                                                monkeypatch):
+    # no speed sensor, 0.15 m/s^2 of acceleration bias: the first fix after the 30 s outage
+    # is ~90 m off. The forward pass's inflation is the outage's velocity noise in the RTS
+    # priors: the correction bends the track inside the outage with the shape of a drift,
+    # and does not leak through Table I's small noise into the minutes before it
+    import agrinav_ekf.smoother as smoother
+
+    stream, truth = synth(300.0, seed=22, speeds=False, accel_bias_mps2=(0.15, 0.05),
+                          outage=(150.0, 30.0))
+    fwd = EkfBackend().run(stream)
+    ev = [e for e in fwd.events if e.kind is EventKind.INFLATION and 179.0 < e.t_s < 182.0]
+    assert ev and "dead reckoning drifted" in ev[0].detail
+    with_q = EkfBackend(smooth=True).run(stream)
+    monkeypatch.setattr(smoother, "integrity_noise", lambda fp, core: ({}, fp.p_post))
+    without = EkfBackend(smooth=True).run(stream)
+    figs = {}
+    for name, tr in (("forward", fwd), ("rts", with_q), ("rts without", without)):
+        e = _err(tr, truth, synth_truth_at)
+        figs[name] = (e[(tr.t_s > 100) & (tr.t_s < 148)].mean(),
+                      e[(tr.t_s > 150) & (tr.t_s < 180)].max())
+    print({k: f"before the outage mean {a:.1f} m, in it max {b:.1f} m" for k, (a, b)
+           in figs.items()})
+    assert figs["rts"][0] < 4.5 < 7.0 < figs["rts without"][0]  # 3.0 vs 8.4 m
+    assert figs["rts"][1] < 12.0 < 15.0 < figs["rts without"][1]  # 10.4 vs 15.9 m
+    assert figs["rts"][1] < 0.2 * figs["forward"][1]  # the forward drift: 86 m
