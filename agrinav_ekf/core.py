@@ -17,7 +17,7 @@ from agrinav.frames import wrap_angle
 from agrinav.trajectory import BackendEvent, EventKind
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.integrity import Action, NisMonitor, Verdict, velocity_noise_q
-from agrinav_ekf.kernels import sandwich, speed_update
+from agrinav_ekf.kernels import predict_segment, sandwich, speed_update
 from agrinav_ekf.model import (
     NAV,
     PSI,
@@ -299,18 +299,23 @@ class EkfCore:
         :class:`~agrinav_ekf.model.BiasIncrements` when the layout has bias states)."""
         t_s = float(t_s)  # Python floats: numpy scalars make the scalar math below slower
         x0 = self.x
+        k = self.q_scale
+        # the start half of the heading noise (and any extra, all at the start)
+        psi_add = (0.5 * k * self.q_psi + self.q_psi_extra) * t_s
         if self.layout.bias:
             x, f, q0 = self.segments.step_bias(x0, t_s, float(dpsi_rad), dv_mps, dp_m, bias,
                                                True)
-        else:
-            x, f, q0 = self.segments.step(x0, t_s, float(dpsi_rad), dv_mps, dp_m, True)
+            p = self.p.copy()
+            p[PSI, PSI] += psi_add
+            p = sandwich(f, p, q0)  # F P F^T + Q0, compiled (agrinav_ekf.kernels)
+        else:  # mean and covariance in one compiled call (agrinav_ekf.kernels)
+            f0, q0, _ = self.segments.templates(t_s)
+            dv0, dv1, dv2 = dv_mps
+            dp0, dp1, dp2 = dp_m
+            x, p = predict_segment(x0, self.p, f0, q0, t_s, float(dpsi_rad), dv0, dv1, dv2,
+                                   dp0, dp1, dp2, psi_add)
         self.x = x
-        p = self.p
-        k = self.q_scale
-        # the start half of the heading noise (and any extra, all at the start)
-        p[PSI, PSI] += (0.5 * k * self.q_psi + self.q_psi_extra) * t_s
         # symmetric up to rounding; symmetrized with the periodic PD check in _apply
-        p = sandwich(f, p, q0)  # F P F^T + Q0, compiled (agrinav_ekf.kernels)
         if k != 1.0:  # integrity: the (p, v, psi) noise scaled
             p[:NAV, :NAV] += (k - 1.0) * q0[:NAV, :NAV]
         if self.q_pos_speed:  # EkfConfig.q_pos_per_speed: horizontal noise grows with v

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from agrinav_ekf.model import PSI
+from agrinav_ekf.model import NAV, PSI
 
 _V0 = 3  # the first velocity column (SPEED_COLS = v_E, v_N, v_U, psi)
 
@@ -45,6 +45,41 @@ def sandwich(f: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
                 for i in range(n):
                     out[i, j] += fp[i, k] * fjk
     return out
+
+
+@njit(cache=True)
+def predict_segment(x: np.ndarray, p: np.ndarray, f0: np.ndarray, q0: np.ndarray,
+                    t_s: float, dpsi_rad: float, dv0: float, dv1: float, dv2: float,
+                    dp0: float, dp1: float, dp2: float, p_psi_add: float):
+    """Eq. (16) over one segment of ``t_s`` s (the paper's layout, no bias states): the
+    mean (``SegmentModel.step``: the level-frame increments ``dv``, ``dp`` (m/s, m) turned
+    by the start heading, the heading by ``dpsi_rad``, wrapped; the colored states by their
+    block of ``f0``) and ``F (P + p_psi_add e_psi e_psi^T) F^T + Q0`` with ``F`` the
+    segment's template ``f0`` and its heading column (the template's own entries there
+    are not read: ``SegmentModel.step`` rewrites them in place). Returns new (x, P)."""
+    n = x.shape[0]
+    psi = x[PSI]
+    c, s = math.cos(psi), math.sin(psi)
+    out = np.empty(n)
+    out[0] = x[0] + x[3] * t_s + c * dp0 - s * dp1
+    out[1] = x[1] + x[4] * t_s + s * dp0 + c * dp1
+    out[2] = x[2] + x[5] * t_s + dp2
+    out[3] = x[3] + c * dv0 - s * dv1
+    out[4] = x[4] + s * dv0 + c * dv1
+    out[5] = x[5] + dv2
+    # wrapped as SegmentModel.step(wrap=True) does (frames.wrap_angle on one float)
+    out[PSI] = (psi + dpsi_rad + math.pi) % (2.0 * math.pi) - math.pi
+    for i in range(NAV, n):
+        acc = 0.0
+        for j in range(NAV, n):
+            acc += f0[i, j] * x[j]
+        out[i] = acc
+    f = f0.copy()
+    f[0, PSI], f[1, PSI] = -s * dp0 - c * dp1, c * dp0 - s * dp1
+    f[3, PSI], f[4, PSI] = -s * dv0 - c * dv1, c * dv0 - s * dv1
+    pp = p.copy()
+    pp[PSI, PSI] += p_psi_add
+    return out, sandwich(f, pp, q0)
 
 
 @njit(cache=True)

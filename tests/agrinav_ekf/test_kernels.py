@@ -1,7 +1,7 @@
 """The compiled kernels (agrinav_ekf.kernels) against the readable dense forms of the same
-numbers: ``F P F^T + Q`` and eq. (6)-(7)'s speed update through ``h_forward_speed`` and the
-dense Joseph update (the forward-pass tests in test_fastpath.py hold them node by
-node over whole runs)."""
+numbers: ``F P F^T + Q``, the segment predict (``SegmentModel.step``), and eq. (6)-(7)'s
+speed update through ``h_forward_speed`` and the dense Joseph update (the forward-pass
+tests in test_fastpath.py hold them node by node over whole runs)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from agrinav_ekf.kernels import sandwich, speed_update
-from agrinav_ekf.model import StateLayout, h_forward_speed
+from agrinav.config import load_receiver
+from agrinav_ekf.kernels import predict_segment, sandwich, speed_update
+from agrinav_ekf.model import PSI, ColoredNoise, SegmentModel, StateLayout, h_forward_speed
 from agrinav_ekf.update import chi2_gate, joseph_update, nis_of
 
 
@@ -66,3 +67,24 @@ def test_speed_update_is_the_dense_joseph_update(wheel, radar):
     assert np.allclose(xk, res.x, rtol=0, atol=1e-12)
     assert np.allclose(pk, res.p, rtol=1e-10, atol=1e-14)
     assert xk is not x and pk is not p  # new arrays: the caller's are not written
+
+
+@pytest.mark.parametrize("colored", [True, False])
+def test_predict_segment_is_the_segment_model_and_the_dense_sandwich(colored):
+    rng = np.random.default_rng(3)
+    lay = StateLayout(ColoredNoise.of(load_receiver("haicom-hi204e")) if colored else None)
+    seg = SegmentModel(lay, np.full(3, 1e-4), np.full(3, 1e-3), 1e-5, False)
+    x = rng.normal(size=lay.n)
+    x[PSI] = 3.1  # the end heading wraps
+    p = _spd(rng, lay.n) * 1e-2
+    t_s, dpsi, dv, dp, add = 0.1, 0.2, [0.3, -0.1, 0.01], [0.02, 0.01, -0.003], 1e-6
+    f0, q0, _ = seg.templates(t_s)
+    xk, pk = predict_segment(x, p, f0, q0, t_s, dpsi, *dv, *dp, add)
+    x_ref, f, q = seg.step(x, t_s, dpsi, dv, dp, True)
+    e = np.zeros(lay.n)
+    e[PSI] = 1.0
+    assert np.array_equal(xk, x_ref)
+    assert np.allclose(pk, f @ (p + add * np.outer(e, e)) @ f.T + q, rtol=1e-13, atol=1e-15)
+    p_before = p.copy()
+    predict_segment(x, p, f0, q0, t_s, dpsi, *dv, *dp, add)
+    assert np.array_equal(p, p_before)  # the caller's covariance is not written
