@@ -17,7 +17,7 @@ from agrinav.frames import wrap_angle
 from agrinav.trajectory import BackendEvent, EventKind
 from agrinav_ekf.config import EkfConfig
 from agrinav_ekf.integrity import Action, NisMonitor, Verdict, velocity_noise_q
-from agrinav_ekf.kernels import predict_segment, sandwich, speed_update
+from agrinav_ekf.kernels import predict_segment, rows_update, sandwich, speed_update
 from agrinav_ekf.model import (
     NAV,
     PSI,
@@ -34,7 +34,6 @@ from agrinav_ekf.model import (
 from agrinav_ekf.update import (
     chi2_gate,
     ensure_pd,
-    joseph_update_rows,
 )
 
 _C0 = SPEED_COLS.start
@@ -391,13 +390,15 @@ class EkfCore:
     # ---------------------------------------------------------------- updates
     def _apply(self, kind: str, resid: list[float], h: np.ndarray, r_diag: list[float],
                gate: float, c0: int = 0) -> bool:
-        """Gate and update (:func:`joseph_update_rows`); ``resid`` m floats, ``h`` (m, w) the
-        Jacobian's columns ``c0 : c0 + w`` (zero elsewhere), ``r_diag`` the m noise
-        variances (diagonal R)."""
-        x, p, self.last_nis = joseph_update_rows(self.x, self.p, resid, h, c0, r_diag, gate)
-        t = self.counts.rejected if x is None else self.counts.accepted
+        """Gate and update (:func:`joseph_update_rows`, compiled: kernels.rows_update);
+        ``resid`` m floats, ``h`` (m, w) the Jacobian's columns ``c0 : c0 + w`` (zero
+        elsewhere), ``r_diag`` the m noise variances (diagonal R)."""
+        x, p, self.last_nis, ok = rows_update(self.x, self.p, np.array(resid),
+                                              np.asarray(h, dtype=float), c0,
+                                              np.array(r_diag, dtype=float), gate)
+        t = self.counts.accepted if ok else self.counts.rejected
         t[kind] = t.get(kind, 0) + 1
-        if x is None:
+        if not ok:
             return False
         self.x, self.p = x, p
         self._after_update()

@@ -196,3 +196,79 @@ def speed_update(x: np.ndarray, p: np.ndarray, roll_rad: float, pitch_rad: float
         for j in range(n):
             p_new[i, j] -= h0 * g[0, j] + h1 * g[1, j] + h2 * g[2, j]
     return x_new, p_new, ok_w, ok_r
+
+
+@njit(cache=True)
+def rows_update(x: np.ndarray, p: np.ndarray, resid: np.ndarray, h_block: np.ndarray,
+                c0: int, r_diag: np.ndarray, gate: float):
+    """:func:`agrinav_ekf.update.joseph_update_rows` compiled: the gated Joseph update of
+    1 to 3 rows with a diagonal noise ``r_diag`` (m,), ``h_block`` (m, w) the non-zero
+    columns ``c0 : c0 + w`` of H, ``resid`` (m,). S is symmetrized from its upper triangle
+    and inverted by cofactors; not positive definite: NIS NaN, nothing used. Returns
+    (x, P, NIS, used): new arrays when used, else the inputs."""
+    m, w = h_block.shape
+    n = p.shape[0]
+    hp = np.zeros((m, n))  # H P from the rows of P under H's columns
+    for r in range(m):
+        for k in range(w):
+            hk = h_block[r, k]
+            if hk != 0.0:
+                for j in range(n):
+                    hp[r, j] += hk * p[c0 + k, j]
+    s = np.zeros((m, m))
+    for r in range(m):
+        for q in range(r, m):
+            acc = 0.0
+            for k in range(w):
+                acc += hp[r, c0 + k] * h_block[q, k]
+            s[r, q] = acc
+        s[r, r] += r_diag[r]
+    for r in range(m):
+        for q in range(r):
+            s[r, q] = s[q, r]
+    xi = np.empty((m, m))
+    if m == 1:
+        if not s[0, 0] > 0.0:
+            return x, p, math.nan, False
+        xi[0, 0] = 1.0 / s[0, 0]
+    elif m == 2:
+        det = s[0, 0] * s[1, 1] - s[0, 1] * s[0, 1]
+        if not (det > 0.0 and s[0, 0] > 0.0):
+            return x, p, math.nan, False
+        xi[0, 0], xi[1, 1] = s[1, 1] / det, s[0, 0] / det
+        xi[0, 1] = xi[1, 0] = -s[0, 1] / det
+    else:
+        s00, s01, s02, s11, s12, s22 = s[0, 0], s[0, 1], s[0, 2], s[1, 1], s[1, 2], s[2, 2]
+        c0_ = s11 * s22 - s12 * s12
+        c1 = s02 * s12 - s01 * s22
+        c2 = s01 * s12 - s02 * s11
+        c8 = s00 * s11 - s01 * s01
+        det = s00 * c0_ + s01 * c1 + s02 * c2
+        if not (det > 0.0 and s00 > 0.0 and c8 > 0.0):
+            return x, p, math.nan, False
+        xi[0, 0], xi[0, 1], xi[0, 2] = c0_ / det, c1 / det, c2 / det
+        xi[1, 1], xi[1, 2], xi[2, 2] = (s00 * s22 - s02 * s02) / det, \
+            (s01 * s02 - s00 * s12) / det, c8 / det
+        xi[1, 0], xi[2, 0], xi[2, 1] = xi[0, 1], xi[0, 2], xi[1, 2]
+    a = xi @ resid
+    nis = 0.0
+    for r in range(m):
+        nis += resid[r] * a[r]
+    if not nis <= gate:  # also NaN
+        return x, p, nis, False
+    wgt = 2.0 * xi - xi @ (s @ xi)  # the Joseph weight of the computed inverse
+    x_new = x.copy()
+    for r in range(m):
+        for j in range(n):
+            x_new[j] += a[r] * hp[r, j]
+    v = x_new[PSI]
+    if not -math.pi <= v < math.pi:  # frames.wrap_angle on one float
+        x_new[PSI] = (v + math.pi) % (2.0 * math.pi) - math.pi
+    g = wgt @ hp
+    p_new = p.copy()
+    for i in range(n):
+        for r in range(m):
+            hri = hp[r, i]
+            for j in range(n):
+                p_new[i, j] -= hri * g[r, j]
+    return x_new, p_new, nis, True

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from agrinav.config import load_receiver
-from agrinav_ekf.kernels import predict_segment, sandwich, speed_update
+from agrinav_ekf.kernels import predict_segment, rows_update, sandwich, speed_update
 from agrinav_ekf.model import PSI, ColoredNoise, SegmentModel, StateLayout, h_forward_speed
-from agrinav_ekf.update import chi2_gate, joseph_update, nis_of
+from agrinav_ekf.update import chi2_gate, joseph_update, joseph_update_rows, nis_of
 
 
 def _spd(rng, n):
@@ -88,3 +88,30 @@ def test_predict_segment_is_the_segment_model_and_the_dense_sandwich(colored):
     p_before = p.copy()
     predict_segment(x, p, f0, q0, t_s, dpsi, *dv, *dp, add)
     assert np.array_equal(p, p_before)  # the caller's covariance is not written
+
+
+@pytest.mark.parametrize("m, c0, gate", [(1, 6, math.inf), (2, 3, math.inf), (3, 0, math.inf),
+                                         (3, 0, 1e-6)])
+def test_rows_update_is_joseph_update_rows(m, c0, gate):
+    rng = np.random.default_rng(4)
+    n = 13
+    x, p = rng.normal(size=n), _spd(rng, n) * 1e-2
+    w = 4 if c0 == 3 else (1 if c0 == 6 else 7)
+    h = rng.normal(size=(m, w))
+    resid, r_diag = rng.normal(size=m).tolist(), rng.uniform(0.1, 1.0, m).tolist()
+    xk, pk, nis, ok = rows_update(x, p, np.array(resid), h, c0, np.array(r_diag), gate)
+    xr, pr, nis_r = joseph_update_rows(x, p, resid, h, c0, r_diag, gate)
+    assert nis == pytest.approx(nis_r, rel=1e-12)
+    assert ok == (xr is not None)
+    if ok:
+        assert np.allclose(xk, xr, rtol=0, atol=1e-13)
+        assert np.allclose(pk, pr, rtol=1e-12, atol=1e-15)
+    else:
+        assert xk is x and pk is p
+
+
+def test_rows_update_refuses_a_non_positive_definite_s():
+    x, p = np.zeros(7), np.zeros((7, 7))
+    xk, pk, nis, ok = rows_update(x, p, np.array([1.0, 2.0]), np.eye(2), 0,
+                                  np.array([-1.0, 1.0]), math.inf)
+    assert not ok and math.isnan(nis) and xk is x and pk is p
