@@ -24,6 +24,8 @@ python-can reads as local time).
 
 from __future__ import annotations
 
+import struct
+import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from agrinav.errors import FormatError, InputError
+from agrinav.importers.plausible import MAX_T_S, MIN_T_S, TIME_RANGE
 from agrinav.importers.report import FileReport, bump, time_order_mask
 from agrinav.runformat import Columns
 
@@ -113,6 +116,15 @@ def decode_ccvs1(data: np.ndarray) -> np.ndarray:
     return np.where(raw <= MAX_VALID_16, raw * CCVS1_KMH_PER_BIT / 3.6, np.nan)
 
 
+def _parse_errors() -> tuple[type[BaseException], ...]:
+    """What python-can's readers raise on a damaged log (a BLF's header, container or
+    zlib stream; a text line's fields)."""
+    from can.io.blf import BLFParseError
+
+    return (ValueError, OSError, EOFError, IndexError, KeyError, TypeError, struct.error,
+            zlib.error, BLFParseError)
+
+
 def read_can_log(path: str | Path, source_address: int | None = None) -> CanImport:
     """Read the ISOBUS / J1939 speeds of a CAN log (see the module note).
 
@@ -145,7 +157,7 @@ def read_can_log(path: str | Path, source_address: int | None = None) -> CanImpo
             pgn = pgn_of(can_id)
             if pgn in rows:
                 rows[pgn].append((t, can_id & 0xFF, data))
-    except (ValueError, OSError, EOFError, IndexError, KeyError, TypeError) as exc:
+    except _parse_errors() as exc:
         raise FormatError(f"{p}: not a readable CAN log ({type(exc).__name__}: {exc})"
                           ) from None
     if total == 0:
@@ -209,6 +221,9 @@ def read_can_log(path: str | Path, source_address: int | None = None) -> CanImpo
             bump(notes, f"{name}: direction not available (speed kept unsigned)",
                  int(((direction == _DIR_NA) & np.isfinite(speed)).sum()))
         ok = np.isfinite(speed)
+        in_range = (t_s >= MIN_T_S) & (t_s < MAX_T_S)  # also NaN; int64 ns holds them
+        bump(skipped, f"{name}: {TIME_RANGE}", int((ok & ~in_range).sum()))
+        ok &= in_range
         t_ns = np.rint(t_s[ok] * 1e9).astype(np.int64)
         v = speed[ok]
         order = np.argsort(t_ns, kind="stable")

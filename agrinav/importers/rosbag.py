@@ -46,6 +46,7 @@ import numpy as np
 
 from agrinav.errors import ConfigError, FormatError, InputError
 from agrinav.importers.nmea import parse_nmea_lines
+from agrinav.importers.plausible import imu_ok, positions_ok, speeds_ok, times_in_range
 from agrinav.importers.report import FileReport, bump, time_order_mask
 from agrinav.runformat import Columns
 
@@ -282,6 +283,21 @@ def _decode(role: BagRole, msgtype: str, msg: Any, rows: _Rows, skipped: dict[st
     return True
 
 
+def _plausible(role: BagRole, msgtype: str, t_ns: np.ndarray, v: np.ndarray,
+               skipped: dict[str, int]) -> np.ndarray:
+    """Rows in physical range (issue 14.2's limits, counted per reason): time 1980-2100,
+    positions, IMU magnitudes, speeds (the radar's and the GPS speed unsigned)."""
+    ok = times_in_range(t_ns, skipped)
+    if msgtype == NAVSATFIX:
+        ok &= positions_ok(*np.where(ok[:, None], v[:, :3], 0.0).T, skipped)
+    elif msgtype == IMU:
+        ok &= imu_ok(np.where(ok[:, None], v[:, 0:3], 0.0), np.where(ok[:, None], v[:, 3:6], 0.0),
+                     skipped)
+    else:
+        ok &= speeds_ok(np.where(ok, v[:, 0], np.nan), skipped, signed=role is BagRole.WHEEL)
+    return ok
+
+
 def _columns(role: BagRole, msgtype: str, rows: _Rows, skipped: dict[str, int],
              notes: dict[str, int], prefix: str, nmea_date: _dt.date | None,
              source: str) -> list[Columns]:
@@ -298,8 +314,11 @@ def _columns(role: BagRole, msgtype: str, rows: _Rows, skipped: dict[str, int],
             bump(notes, f"{prefix}{kind} sentences not used", n)
         fix = Columns(_FIX_TOPIC[role], fix.t_ns, fix.data)
         return [fix, vel] if role is BagRole.GPS else [fix]
+    width = {NAVSATFIX: 7, IMU: 9}.get(msgtype, 2 if role is BagRole.GPS_VELOCITY else 1)
     t = np.asarray(rows.t_ns, dtype=np.int64)
-    v = np.asarray(rows.values, dtype=float).reshape(len(rows.values), -1)
+    v = np.asarray(rows.values, dtype=float).reshape(len(rows.values), width)
+    plausible = _plausible(role, msgtype, t, v, skipped)
+    t, v = t[plausible], v[plausible]
     order = np.argsort(t, kind="stable")  # bags hold receive order; stamps may differ
     t, v = t[order], v[order]
     keep = time_order_mask(t, skipped, prefix)

@@ -22,7 +22,10 @@ import time
 import traceback
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+_HERE = Path(__file__).resolve().parent
+# tests/ for tests/support; the repository before it, or tests/agrinav (a folder without
+# __init__) would be taken for the agrinav package
+sys.path[:0] = [str(_HERE), str(_HERE.parents[1]), str(_HERE.parent)]
 
 from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
 from readers import READERS, run_reader  # noqa: E402

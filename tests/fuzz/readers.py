@@ -15,10 +15,12 @@ import numpy as np
 
 from agrinav.config import Calibration, ReceiverModel, VehicleConfig, read_json
 from agrinav.errors import AgrinavError
+from agrinav.importers.can_log import read_can_log
 from agrinav.importers.csv_bundle import parse_gps_csv, parse_imu_csv, parse_speed_csv
 from agrinav.importers.detect import detect_format
 from agrinav.importers.nmea import parse_nmea_lines
 from agrinav.importers.plausible import MAX_T_S, MIN_T_S
+from agrinav.importers.rosbag import read_bag
 from agrinav.importers.rtklib import parse_rtklib_lines
 from agrinav.runformat import Columns, read_run
 
@@ -97,10 +99,29 @@ def receiver_json(data: bytes) -> None:
     ReceiverModel.from_dict(read_json(_file(data, "receiver.json")))
 
 
+def can_log(log: tuple[str, bytes]) -> None:
+    suffix, data = log
+    imp = read_can_log(_file(data, f"in{suffix}"))
+    for c in imp.columns:
+        _check_columns(c, True)
+
+
+def rosbag(bag: tuple[str, bytes]) -> None:
+    storage, data = bag
+    if storage == "ros1":
+        path = _file(data, "in.bag")
+    else:  # a ROS 2 bag's .mcap file, read without its metadata.yaml
+        path = _file(data, "in.mcap")
+    imp = read_bag(path)
+    for c in imp.columns:
+        _check_columns(c, True)
+
+
 READERS: dict[str, Callable] = {
     "nmea": nmea, "rtklib": rtklib, "imu_csv": imu_csv, "speed_csv": speed_csv,
     "gps_csv": gps_csv, "mcap": mcap, "detect": detect, "vehicle_json": vehicle_json,
     "calibration_json": calibration_json, "receiver_json": receiver_json,
+    "can_log": can_log, "rosbag": rosbag,
 }
 
 

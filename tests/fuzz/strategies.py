@@ -253,20 +253,26 @@ def _mcap_corrupted(draw: st.DrawFn) -> bytes:
     """A valid file with length or offset fields overwritten, bytes flipped or cut."""
     data = bytearray(draw(_mcap_messages()))
     for _ in range(draw(st.integers(1, 4))):
-        what = draw(st.sampled_from(["u32", "u64", "byte", "cut", "insert"]))
-        at = draw(st.integers(0, max(len(data) - 1, 0)))
-        if what == "u32":
-            value = draw(st.sampled_from(_FIELD_VALUES)) & 0xFFFFFFFF
-            data[at:at + 4] = struct.pack("<I", value)
-        elif what == "u64":
-            data[at:at + 8] = struct.pack("<Q", draw(st.sampled_from(_FIELD_VALUES)))
-        elif what == "byte" and data:
-            data[at] = draw(st.integers(0, 255))
-        elif what == "cut":
-            del data[at:]
-        elif what == "insert":
-            data[at:at] = draw(st.binary(max_size=16))
+        _corrupt(draw, data)
     return bytes(data)
+
+
+def _corrupt(draw: st.DrawFn, data: bytearray) -> None:
+    """One damage to a file in place: a length or offset field overwritten, a byte flipped,
+    the file cut, or bytes inserted."""
+    what = draw(st.sampled_from(["u32", "u64", "byte", "cut", "insert"]))
+    at = draw(st.integers(0, max(len(data) - 1, 0)))
+    if what == "u32":
+        value = draw(st.sampled_from(_FIELD_VALUES)) & 0xFFFFFFFF
+        data[at:at + 4] = struct.pack("<I", value)
+    elif what == "u64":
+        data[at:at + 8] = struct.pack("<Q", draw(st.sampled_from(_FIELD_VALUES)))
+    elif what == "byte" and data:
+        data[at] = draw(st.integers(0, 255))
+    elif what == "cut":
+        del data[at:]
+    elif what == "insert":
+        data[at:at] = draw(st.binary(max_size=16))
 
 
 mcap_bytes = st.one_of(_mcap_messages(), _mcap_corrupted(), _mcap_corrupted(),
@@ -275,9 +281,116 @@ mcap_bytes = st.one_of(_mcap_messages(), _mcap_corrupted(), _mcap_corrupted(),
 detect_bytes = st.one_of(nmea_text.map(str.encode), rtklib_text.map(str.encode),
                          gps_csv_text.map(str.encode), st.binary(max_size=200))
 
+
+# ------------------------------------------------------------------------ CAN logs
+
+_CAN_IDS = [0x0CFE4880, 0x0CFE4980, 0x0CFEF100, 0x18FE48F0, 0x18FE49F0, 0x0CFE48FF, 0x7FF,
+            0x1FFFFFFF, 0]
+
+
+@st.composite
+def _candump_line(draw: st.DrawFn) -> str:
+    """One candump -L line, ``(t) iface id#data``, with hostile time, id and data."""
+    t = draw(st.one_of(st.floats(1.7e9, 1.8e9).map(lambda x: f"{x:.6f}"), numbers))
+    cid = draw(st.one_of(st.sampled_from(_CAN_IDS), st.integers(0, 2**40)))
+    ident = draw(st.one_of(st.just(f"{cid:08X}"), st.just(f"{cid:X}"), junk))
+    data = draw(st.one_of(st.binary(min_size=0, max_size=12).map(bytes.hex),
+                          st.just("FFFFFFFFFFFFFFFF"), st.just("R"), st.just("0"), junk))
+    sep = draw(st.sampled_from(["#", "##", "#R", ""]))
+    return f"({t}) {draw(st.sampled_from(['can0', '', 'vcan1']))} {ident}{sep}{data}"
+
+
+can_text = st.one_of(
+    st.lists(_candump_line(), max_size=30).map("\n".join),
+    st.lists(st.one_of(_candump_line(), junk), max_size=30).map("\n".join),
+    st.text(max_size=300),
+)
+
+
+@st.composite
+def _can_binary(draw: st.DrawFn) -> tuple[str, bytes]:
+    """An ASC or BLF file from python-can's own writer with hostile frames, then maybe
+    corrupted: (suffix, bytes)."""
+    import tempfile
+    from pathlib import Path
+
+    import can
+
+    suffix = draw(st.sampled_from([".asc", ".blf"]))
+    writer = can.ASCWriter if suffix == ".asc" else can.BLFWriter
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"w{suffix}"
+        with writer(str(path)) as w:
+            for _ in range(draw(st.integers(0, 12))):
+                w.on_message_received(can.Message(
+                    timestamp=draw(st.floats(0.0, 4e9)),
+                    arbitration_id=draw(st.one_of(st.sampled_from(_CAN_IDS[:-3]),
+                                                  st.integers(0, 0x1FFFFFFF))),
+                    is_extended_id=True, data=draw(st.binary(max_size=8)), channel=0))
+        data = bytearray(path.read_bytes())
+    if suffix == ".asc":  # the writer's first line is the wall-clock date: fixed here
+        data[:data.index(b"\n")] = b"date Thu May 15 08:00:00.000 2025"
+    for _ in range(draw(st.integers(0, 3))):
+        _corrupt(draw, data)
+    return suffix, bytes(data)
+
+
+can_logs = st.one_of(can_text.map(lambda s: (".log", s.encode("utf-8", "replace"))),
+                     _can_binary())
+
+
+# ------------------------------------------------------------------------ ROS bags
+
+_HOSTILE_FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                            st.sampled_from([60.1, 24.9, 95.0, 200.0, 1e300, -1e300]))
+
+
+@st.composite
+def _bag(draw: st.DrawFn) -> tuple[str, bytes]:
+    """A ROS 1 bag or the .mcap file of a ROS 2 bag from rosbags' own writers, messages of
+    every type agrinav reads with hostile values and stamps, then maybe corrupted:
+    (storage, bytes)."""
+    import tempfile
+    from pathlib import Path
+
+    from support.bags import BagBuilder, write_bag
+
+    from agrinav.importers.rosbag import IMU, NAVSATFIX, ODOMETRY, SENTENCE, TWIST
+
+    storage = draw(st.sampled_from(["ros1", "mcap"]))
+    b = BagBuilder()
+    t0 = 1_747_296_000 * 10**9
+    n = draw(st.integers(0, 6))
+    max_ns = (2**31 - 1) * 10**9  # a ROS time's seconds are 32-bit
+    stamps = [draw(st.one_of(st.just(t0 + k * 10**8), st.integers(0, max_ns))) for k in range(n)]
+    f = _HOSTILE_FLOATS
+    msgs = {
+        "/fix": (NAVSATFIX, [(t, b.navsatfix(t, draw(f), draw(f), draw(f))) for t in stamps]),
+        "/imu": (IMU, [(t, b.imu(t, (draw(f), 0.0, 9.8), (0.0, 0.0, draw(f))))
+                       for t in stamps]),
+        "/odom": (ODOMETRY, [(t, b.odometry(t, draw(f))) for t in stamps]),
+        "/radar": (TWIST, [(t, b.twist(t, (draw(f), 0.0, 0.0))) for t in stamps]),
+        "/nmea": (SENTENCE, [(t, b.sentence(t, draw(nmea_sentence()))) for t in stamps]),
+    }
+    keep = draw(st.sets(st.sampled_from(sorted(msgs)), min_size=1))
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / ("w.bag" if storage == "ros1" else "w")
+        write_bag(path, storage, {k: v for k, v in msgs.items() if k in keep},
+                  recv_delay_ns=draw(st.sampled_from([0, 3_000_000])))
+        file = path if storage == "ros1" else next(path.glob("*.mcap"))
+        data = bytearray(file.read_bytes())
+    for _ in range(draw(st.integers(0, 3))):
+        _corrupt(draw, data)
+    return storage, bytes(data)
+
+
+bags = st.one_of(_bag(), _bag(), st.binary(max_size=100).map(
+    lambda b: ("ros1", b"#ROSBAG V2.0\n" + b)))
+
 STRATEGIES = {
     "nmea": nmea_text, "rtklib": rtklib_text, "imu_csv": imu_csv_text,
     "speed_csv": speed_csv_text, "gps_csv": gps_csv_text, "mcap": mcap_bytes,
     "detect": detect_bytes, "vehicle_json": vehicle_json,
     "calibration_json": calibration_json, "receiver_json": receiver_json,
+    "can_log": can_logs, "rosbag": bags,
 }

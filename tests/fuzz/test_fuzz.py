@@ -13,7 +13,7 @@ from strategies import STRATEGIES  # noqa: E402
 # examples per reader: about a minute in all on one core
 BUDGET = {"nmea": 300, "rtklib": 300, "imu_csv": 200, "speed_csv": 200, "gps_csv": 200,
           "mcap": 300, "detect": 150, "vehicle_json": 200, "calibration_json": 200,
-          "receiver_json": 200}
+          "receiver_json": 200, "can_log": 150, "rosbag": 100}
 
 
 @pytest.mark.parametrize("reader", sorted(STRATEGIES))

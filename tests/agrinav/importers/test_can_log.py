@@ -126,3 +126,23 @@ def test_bad_can_logs_are_clear(tmp_path, capsys):
     assert main(["import", "--can", str(nothing), "--can-source", "300", "-o",
                  str(tmp_path / "r.mcap")]) == 2
     assert not (tmp_path / "r.mcap").exists()
+
+
+def test_damaged_blf_and_implausible_times_found_by_the_fuzz(tmp_path):
+    # python-can's BLF reader raises its own errors (header, container, zlib) on a damaged
+    # file: each is the one FormatError, never a traceback
+    good = _write(tmp_path / "good.blf", _tractor_frames(5)[0]).read_bytes()
+    for name, data in (("empty.blf", b""), ("cut.blf", good[:80]),
+                       ("bad-zlib.blf", good[:150] + bytes(len(good) - 150))):
+        bad = tmp_path / name
+        bad.write_bytes(data)
+        with pytest.raises(FormatError, match="not a readable CAN log|no CAN frames"):
+            read_can_log(bad)
+    # a timestamp outside 1980-2100 (a relative clock, a damaged field) is skipped and
+    # counted, not turned into an overflowed int64 time
+    wheel = (can_id_of(PGN_WHEEL, 0xF0), encode_speed_distance(1.0))
+    # (in time order: python-can's candump writer clamps a time going backwards)
+    frames = [(3e8, *wheel)] + [(T0_S + 0.1 * k, *wheel) for k in range(5)] + [(5e9, *wheel)]
+    got = read_can_log(_write(tmp_path / "times.log", frames))
+    assert got.report.skipped["wheel-based speed (PGN 65096): time before 1980 or after 2100"] == 2
+    assert len(got.columns[0]) == 5

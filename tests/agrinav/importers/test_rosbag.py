@@ -185,3 +185,25 @@ def test_parse_nmea_of_our_sentences_is_the_reference_decoder():
     f = OutputFix(T0, 60.0, 25.0, 5.0, 1.0, 10.0, GgaQuality.GPS, 8, 1.0)
     fix, _, _ = parse_nmea_lines(nmea_block(f).decode().splitlines(), date=None)
     assert len(fix) == 1
+
+
+def test_implausible_values_are_counted_and_an_emptied_topic_reads(tmp_path):
+    # found by the fuzz corpus: bag values take the same plausibility checks as the other
+    # importers (issue 14.2), and a topic whose every row is skipped is an empty topic
+    b = BagBuilder()
+    t = [T0 + k * 100_000_000 for k in range(6)]
+    msgs = {
+        "/fix": (NAVSATFIX, [(tk, b.navsatfix(tk, 95.0 if k == 1 else 60.1, 24.9, 20.0))
+                             for k, tk in enumerate(t)]),
+        "/imu": (IMU, [(tk, b.imu(tk, (0.0, 0.0, 1e6 if k == 2 else 9.8), (0, 0, 0)))
+                       for k, tk in enumerate(t)]),
+        "/odom": (ODOMETRY, [(tk, b.odometry(tk, 1e300)) for tk in t]),
+    }
+    msgs["/fix"][1].append((5 * 10**9, b.navsatfix(5 * 10**9, 60.1, 24.9, 20.0)))  # 1970
+    got = read_bag(write_bag(tmp_path / "p.bag", "ros1", msgs))
+    sk = got.report.skipped
+    assert sk["latitude beyond +-90 deg"] == 1 and sk["time before 1980 or after 2100"] == 1
+    assert sk["acceleration beyond +-16 g"] == 1 and sk["speed beyond 100 m/s"] == 6
+    by = {c.topic: c for c in got.columns}
+    assert len(by["/gps/fix"]) == 5 and len(by["/imu"]) == 5
+    assert len(by["/vehicle/wheel_speed"]) == 0
