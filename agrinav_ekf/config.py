@@ -52,6 +52,10 @@ class EkfConfig:
         r_pos_per_hdop_m: Table II horizontal GPS sigma per unit HDOP, m.
         r_alt_per_vdop_m: Table II vertical GPS sigma per unit VDOP, m.
         r_gps_vel_mps: Table II GPS velocity sigma per axis, m/s.
+        gps_velocity_course_noise: the GPS velocity's cross-track sigma also holds the
+            receiver's course noise: ``sqrt(r^2 + (speed * course_sigma)^2)`` across the
+            course, ``r`` along it (a receiver's course sigma of 2 deg is 0.5 m/s across a
+            15 m/s car's track; an isotropic ``r`` then reads every turn as a divergence).
         r_radar_mps: Table II radar velocity sigma per axis, m/s.
         r_wheel_mps: Table II wheel velocity sigma per axis, m/s.
         r_gps_course_deg: Table II GPS course sigma, deg.
@@ -179,6 +183,7 @@ class EkfConfig:
     r_pos_per_hdop_m: float = 1.0
     r_alt_per_vdop_m: float = 15.0
     r_gps_vel_mps: float = 1.0
+    gps_velocity_course_noise: bool = False
     r_radar_mps: float = 0.5
     r_wheel_mps: float = 0.25
     r_gps_course_deg: float = 2.0
@@ -295,6 +300,8 @@ class EkfConfig:
         - the GPS velocity at 0.3 m/s per axis (Table II's 1 m/s was set beside two speed
           sensors; without them it is the only velocity measurement, and receivers give
           0.05-0.1 m/s: 0.3 covers the course delay's compensation and vibration).
+        - the GPS velocity's cross-track sigma grows with speed times the receiver's course
+          sigma (``gps_velocity_course_noise``).
         - the lateral constraint at 0.3 m/s: it holds a car to a few centimetres per second,
           but a skid-steer rover's turns or a carried IMU's sway are tenths.
 
@@ -304,7 +311,8 @@ class EkfConfig:
         4.74 -> 4.11 m, walk 10.3 -> 4.0 m, receiver 4.19 / 4.02).
         """
         return EkfConfig(bias_states=True, nhc=True, zupt=True, gyro_bias_tau_s=0.0,
-                         r_gps_vel_mps=0.3, nhc_lateral_sigma_mps=0.3)
+                         r_gps_vel_mps=0.3, nhc_lateral_sigma_mps=0.3,
+                         gps_velocity_course_noise=True)
 
     def __post_init__(self) -> None:
         check_nonnegative_numbers(self)

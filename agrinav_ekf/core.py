@@ -249,6 +249,7 @@ class EkfCore:
         self.r_vel = np.eye(2) * c.r_gps_vel_mps**2
         self._r_vel_diag = [c.r_gps_vel_mps**2] * 2
         self.rate_factor = 1.0  # set_rate_factor
+        self.course_sigma_rad = 0.0  # set_course_sigma (gps_velocity_course_noise)
         self._per_hdop_m = c.r_pos_per_hdop_m
         self.var_wheel, self.var_radar = c.r_wheel_mps**2, c.r_radar_mps**2
         # wheel slip: running radar/wheel ratio (None until a pair has been seen)
@@ -289,6 +290,12 @@ class EkfCore:
         self.rate_factor = float(factor) if factor == factor and factor >= 1.0 else 1.0
         w = float(white_per_hdop_m) if white_per_hdop_m == white_per_hdop_m else 0.0
         self._per_hdop_m = max(self.cfg.r_pos_per_hdop_m, self.rate_factor * max(w, 0.0))
+
+    def set_course_sigma(self, course_sigma_deg: float) -> None:
+        """The receiver's course sigma at speed (deg): with ``gps_velocity_course_noise``
+        it widens the GPS velocity's cross-track sigma by speed times it."""
+        c = float(course_sigma_deg)
+        self.course_sigma_rad = math.radians(c) if c == c and c > 0 else 0.0
 
     # ---------------------------------------------------------------- predict
     def predict(self, t_s: float, dpsi_rad: float, dv_mps: np.ndarray, dp_m: np.ndarray,
@@ -573,8 +580,13 @@ class EkfCore:
             zp, rows = self._gps_velocity_model(ddx, ddy)
             self._learn_speed_scale(speed_mps, math.hypot(zp[0], zp[1]))
             ve, vn = np.asarray(vel_en_mps, dtype=float).tolist()
+            r_diag, turn = self._gps_velocity_noise(speed_mps, ve, vn)
+            if turn is not None:
+                rows = turn.dot(rows)
+                ve, vn = turn.dot([ve, vn]).tolist()
+                zp = turn.dot(zp).tolist()
             ok = self._apply("gps_velocity", [ve - zp[0], vn - zp[1]], rows,
-                             self._r_vel_diag, self.gate_vel, _C0)
+                             r_diag, self.gate_vel, _C0)
             mon = self.monitor_vel
             if mon is not None:
                 v = mon.add(self.last_nis, ok, self.dead_reckoning())
@@ -585,8 +597,11 @@ class EkfCore:
                     if not ok:  # the same velocity against the inflated covariance
                         self.counts.bump("rejected", "gps_velocity", -1)
                         zp, rows = self._gps_velocity_model(ddx, ddy)
+                        if turn is not None:
+                            rows = turn.dot(rows)
+                            zp = turn.dot(zp).tolist()
                         ok = self._apply("gps_velocity", [ve - zp[0], vn - zp[1]], rows,
-                                         self._r_vel_diag, self.gate_vel, _C0)
+                                         r_diag, self.gate_vel, _C0)
                         if ok:
                             mon.used()
         if not cfg.use_gps_course or not speed_mps >= cfg.min_course_speed_mps:
@@ -607,6 +622,22 @@ class EkfCore:
             rows.append(row2)
         self._heading_update("gps_course", course_rad, zs, rows, var,
                              (1.0,) if my is not None else ())
+
+    def _gps_velocity_noise(self, speed_mps: float, ve_mps: float, vn_mps: float
+                            ) -> tuple[list[float], np.ndarray | None]:
+        """The GPS velocity's noise variances (m^2/s^2) and the rotation (2, 2) from East,
+        North to along, across its course that makes them diagonal (None: Table II's
+        isotropic sigma, no rotation). The receiver's course noise moves the velocity
+        across the track by speed times the course error (``gps_velocity_course_noise``)."""
+        if not (self.cfg.gps_velocity_course_noise and self.course_sigma_rad > 0):
+            return self._r_vel_diag, None
+        spd = math.hypot(ve_mps, vn_mps)
+        if not spd > 0:
+            return self._r_vel_diag, None
+        c, s = ve_mps / spd, vn_mps / spd
+        r = self._r_vel_diag[0]
+        across = abs(speed_mps) * self.course_sigma_rad
+        return [r, r + across * across], np.array([[c, s], [-s, c]])
 
     def _heading_update(self, kind: str, z: float, zs: list[float], rows: list[list[float]],
                         var: float, mount_yaw: tuple[float, ...] = ()) -> None:

@@ -504,6 +504,7 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
         core.set_rate_factor(rate_sigma_factor(fix_interval_s(stream.gps_pos.t_s),
                                                stream.receiver.white_decorrelation_s),
                              white_sigma_per_hdop_m(stream.receiver))
+    core.set_course_sigma(stream.receiver.course_sigma_deg)
     n = layout.n
     x_post = np.zeros((m, n))
     p_nav = np.zeros((m, NAV, NAV))

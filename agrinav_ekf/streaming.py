@@ -227,6 +227,7 @@ class EkfStreaming:
                     fix_interval_s(np.asarray(self._fix_t)),
                     self.setup.receiver.white_decorrelation_s),
                     white_sigma_per_hdop_m(self.setup.receiver))
+                core.set_course_sigma(self.setup.receiver.course_sigma_deg)
                 core.gps_position(m.pos_enu_m, m.hdop, m.vdop, m.age_s, roll, pitch)
         elif isinstance(m, GpsVelocityRecord):
             if not (np.all(np.isfinite(m.vel_en_mps)) and math.isfinite(m.speed_mps)):

@@ -252,3 +252,36 @@ def test_mounting_yaw_state_finds_a_misaligned_imu(synth):
     j = np.searchsorted(fp.node_t_s, 280.0)
     print(f"mounting yaw learned: {np.degrees(fp.x_post[j, core.layout.my]):.2f} deg")
     assert np.degrees(fp.x_post[j, core.layout.my]) == pytest.approx(-4.0, abs=1.0)
+
+
+def _velocity_nis(cfg, course_err_rad, speed_mps=15.0):
+    """NIS of GPS velocities whose course is off by ``course_err_rad`` (rad, each one)
+    against a core that holds the true velocity, at the same covariance each time."""
+    lay = StateLayout(None, bias=True)
+    x = np.zeros(lay.n)
+    x[3] = speed_mps
+    core = _core(cfg, lay, x, np.r_[np.full(6, 0.01), np.radians(1.0) ** 2,
+                                    np.full(lay.n - 7, 1e-4)])
+    core.set_course_sigma(load_receiver("generic").course_sigma_deg)
+    x0, p0 = core.x.copy(), core.p.copy()
+    nis = []
+    for e in course_err_rad:
+        core.x, core.p = x0.copy(), p0.copy()
+        vel = speed_mps * np.array([np.cos(e), np.sin(e)])
+        core.gps_velocity(vel, speed_mps, float(e), np.zeros(2), 0.0)
+        nis.append(core.last_nis)
+    return float(np.mean(nis))
+
+
+def test_gps_velocity_across_the_track_carries_the_course_noise():
+    # a receiver's 2 deg course noise is 0.5 m/s across a 15 m/s car's track: with it in
+    # R the cross-track residual is within its sigma (NIS about 0.7 on that one degree of
+    # freedom); Table II's isotropic 0.3 m/s makes it 2.7, a filter gone wrong to the
+    # integrity checks, which then inflate the covariance
+    err = np.random.default_rng(5).normal(0.0, np.radians(2.0), 200)
+    cfg = replace(NHC, use_gps_course=False, integrity=False)  # the velocity's NIS alone
+    with_noise = _velocity_nis(cfg, err)
+    without = _velocity_nis(replace(cfg, gps_velocity_course_noise=False), err)
+    print(f"mean GPS velocity NIS at 15 m/s: {with_noise:.2f} with the course noise, "
+          f"{without:.2f} without")
+    assert with_noise < 1.0 < 2.0 < without
