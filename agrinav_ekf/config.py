@@ -107,6 +107,9 @@ class EkfConfig:
         gyro_bias_min_span_s: spread of course times needed before the tracked bias is
             used, s.
         gyro_bias_min_speed_mps: courses below this speed do not enter the tracker, m/s.
+        fit_course_delay: batch mode: the GPS course's delay is fitted on the run (the
+            course's turns against the gyro's, :mod:`agrinav_ekf.course_delay`) instead of
+            taken from the receiver model (a receiver run under another's model).
         use_gps_velocity, use_gps_course, use_wheel, use_radar, use_magnetometer: switches.
         gate_gps_position, gate_gps_velocity, gate_speed, gate_heading: chi-square gate
             probabilities per measurement type (None: no gate). A measurement whose
@@ -211,6 +214,7 @@ class EkfConfig:
     q_heading_untracked_rad: float | None = None
     gyro_bias_min_span_s: float = 15.0
     gyro_bias_min_speed_mps: float = 1.5
+    fit_course_delay: bool = False
     use_gps_velocity: bool = True
     use_gps_course: bool = True
     use_wheel: bool = True
@@ -302,6 +306,8 @@ class EkfConfig:
           0.05-0.1 m/s: 0.3 covers the course delay's compensation and vibration).
         - the GPS velocity's cross-track sigma grows with speed times the receiver's course
           sigma (``gps_velocity_course_noise``).
+        - the course delay fitted on the run (``fit_course_delay``): the GPS velocity is
+          its only velocity measurement, and a receiver's delay is its own.
         - the lateral constraint at 0.3 m/s: it holds a car to a few centimetres per second,
           but a skid-steer rover's turns or a carried IMU's sway are tenths.
 
@@ -312,7 +318,7 @@ class EkfConfig:
         """
         return EkfConfig(bias_states=True, nhc=True, zupt=True, gyro_bias_tau_s=0.0,
                          r_gps_vel_mps=0.3, nhc_lateral_sigma_mps=0.3,
-                         gps_velocity_course_noise=True)
+                         gps_velocity_course_noise=True, fit_course_delay=True)
 
     def __post_init__(self) -> None:
         check_nonnegative_numbers(self)

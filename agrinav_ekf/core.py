@@ -44,11 +44,13 @@ _HEADING_ROW = [0.0, 0.0, 0.0, 1.0]
 
 @dataclass
 class UpdateCounts:
-    """Accepted and rejected (gated) updates per measurement type, and skipped inputs."""
+    """Accepted and rejected (gated) updates per measurement type, skipped inputs, and
+    notes (what the filter identified on the run, e.g. a fitted course delay)."""
 
     accepted: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     def bump(self, table: str, kind: str, n: int = 1) -> None:
         d = getattr(self, table)
@@ -60,7 +62,7 @@ class UpdateCounts:
             out.append(f"{kind}: {self.accepted.get(kind, 0)} used, "
                        f"{self.rejected.get(kind, 0)} gated out")
         out.extend(f"{kind}: {n} skipped" for kind, n in sorted(self.skipped.items()))
-        return out
+        return out + self.notes
 
 
 def stationary_covariance(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ steps are :mod:`agrinav_ekf.core`'s, the equations :mod:`agrinav_ekf.model`'s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from agrinav.stream import MeasurementStream
 from agrinav.trajectory import BackendEvent, Trajectory
 from agrinav_ekf.config import EkfConfig, white_sigma_per_hdop_m
 from agrinav_ekf.core import EkfCore, InitialState, Startup, UpdateCounts
+from agrinav_ekf.course_delay import fit_course_delay
 from agrinav_ekf.gyro_bias import GyroBiasTracker
 from agrinav_ekf.model import (
     NAV,
@@ -370,6 +371,23 @@ def fill_node_gaps(nodes_s: np.ndarray, ev_node: np.ndarray, max_gap_s: float
     return new, np.searchsorted(new, nodes_s[ev_node])
 
 
+def _with_fitted_delay(stream: MeasurementStream, imu: _Imu, cfg: EkfConfig,
+                       counts: UpdateCounts) -> MeasurementStream:
+    """The stream with its GPS course delay fitted on the run (``fit_course_delay``;
+    :func:`~agrinav_ekf.course_delay.fit_course_delay`), noted in ``counts``."""
+    v = stream.gps_vel
+    if not cfg.fit_course_delay or v is None or not len(v):
+        return stream
+    fin = np.all(np.isfinite(v.vel_en_mps), axis=1) & np.isfinite(v.t_s)
+    lever = np.asarray(stream.vehicle.gps_antenna_m, dtype=float)[:2]
+    fit = fit_course_delay(imu.t_s, imu.yaw_rate, v.t_s[fin], v.vel_en_mps[fin], lever,
+                           v.delay_s)
+    counts.notes.append(fit.line())
+    if not fit.fitted or fit.delay_s == v.delay_s:
+        return stream
+    return replace(stream, gps_vel=replace(v, delay_s=fit.delay_s))
+
+
 def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = False,
                  core_class: type[EkfCore] = EkfCore) -> tuple[ForwardPass, EkfCore]:
     """Run the EKF forward over the stream; ``keep`` stores what the RTS pass needs;
@@ -382,6 +400,7 @@ def forward_pass(stream: MeasurementStream, config: EkfConfig, keep: bool = Fals
     imu = _Imu.of(stream, counts)
     if not imu.t_s.size:
         raise InputError(IMU_MISSING)
+    stream = _with_fitted_delay(stream, imu, cfg, counts)
     nhc_t = np.zeros(0)
     if cfg.nhc or cfg.zupt:  # constraint epochs on the output grid, where the IMU is held
         r = cfg.nhc_rate_hz

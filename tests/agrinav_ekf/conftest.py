@@ -42,11 +42,13 @@ def synth_run(duration_s: float = 600.0, seed: int = 1, outage: tuple[float, flo
               mag: bool = False, radar_spikes: int = 0, gps_jumps: int = 0,
               bias_sigma_m: float = 1.0, speeds: bool = True,
               accel_bias_mps2: tuple[float, float] = (0.01, -0.01), gps_step_m: float = 0.0,
-              gps_step_t_s: float = 0.0, park: tuple[float, float] | None = None
+              gps_step_t_s: float = 0.0, park: tuple[float, float] | None = None,
+              course_delay_s: float | None = None
               ) -> tuple[MeasurementStream, SynthTruth]:
     """``speeds`` False: no wheel and radar (a car); ``accel_bias_mps2``: the level-frame
     acceleration's forward and left bias, m/s^2; ``gps_step_m`` East at ``gps_step_t_s`` on:
-    the receiver's fixes jump and stay (a receiver re-converging)."""
+    the receiver's fixes jump and stay (a receiver re-converging); ``course_delay_s``: the
+    receiver's true course delay, s (None: the model's; the stream names the model's)."""
     rng = np.random.default_rng(seed)
     rec = load_receiver("haicom-hi204e")
     veh = VehicleConfig()
@@ -114,7 +116,8 @@ def synth_run(duration_s: float = 600.0, seed: int = 1, outage: tuple[float, flo
                                np.full(keep.sum(), 1.5), np.ones(keep.sum(), dtype=np.int64),
                                np.zeros(keep.sum()), np.full((keep.sum(), 2), np.nan))
     delay = rec.course_delay_s
-    di = np.clip(np.rint((gt - delay) / dt).astype(int), 0, n - 1)
+    true_delay = delay if course_delay_s is None else course_delay_s
+    di = np.clip(np.rint((gt - true_delay) / dt).astype(int), 0, n - 1)
     vd = vel[di, :2] + rng.normal(0, 0.08, (gt.size, 2))
     sp = np.hypot(vd[:, 0], vd[:, 1])
     course = np.arctan2(vd[:, 1], vd[:, 0])
