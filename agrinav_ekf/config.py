@@ -148,10 +148,14 @@ class EkfConfig:
             paper's origin is on it).
         nhc_axle_sigma_m: how well that is known, m: the lateral sigma grows by
             ``|omega| * nhc_axle_sigma_m`` (an "unknown vehicle" with its origin at the IMU).
-        nhc_max_heading_sigma_deg: the constraint is applied only while the heading's
+        nhc_max_heading_sigma_deg: the lateral row is applied only while the heading's
             sigma is below this, deg: it ties the velocity's direction to the heading, so
             with the heading unknown (crawling below the GPS course's speed, a start
             without a course) it would turn the velocity to a wrong heading.
+        nhc_course_when_unknown: above that sigma and without a recent GPS course, the
+            constraint's angular form instead: the heading is the course of a velocity
+            known to a third of its speed (:meth:`agrinav_ekf.core.EkfCore.nhc`; a
+            receiver without velocity leaves nothing else to tell the heading).
         zupt: at standstill, zero velocity and zero yaw rate (the yaw-rate bias) as
             measurements (:mod:`agrinav_ekf.standstill` says when).
         zupt_sigma_mps: the zero-velocity sigma per axis, m/s.
@@ -244,6 +248,7 @@ class EkfConfig:
     nhc_axle_offset_m: float = 0.0
     nhc_axle_sigma_m: float = 0.5
     nhc_max_heading_sigma_deg: float = 10.0
+    nhc_course_when_unknown: bool = True
     zupt: bool = False
     zupt_sigma_mps: float = 0.02
     zaru_sigma_radps: float = 0.002

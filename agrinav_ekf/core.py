@@ -759,6 +759,8 @@ class EkfCore:
         speed sensors do not measure)."""
         cfg = self.cfg
         if not self.p.item(PSI * (self.layout.n + 1)) < self._nhc_max_psi_var:
+            if cfg.nhc_course_when_unknown:
+                return self._nhc_course(yaw_rate_radps)
             self.counts.bump("skipped", "nhc while the heading is unknown")
             return False
         xl = self.x.tolist()
@@ -778,6 +780,41 @@ class EkfCore:
         resid = [w * cfg.nhc_axle_offset_m - z1, -z2][:k]
         r = [var_l, sv * sv][:k]
         return self._apply("nhc", resid, h, r, self.gate_nhc if k == 2 else self.gate_nhc1)
+
+    def _nhc_course(self, yaw_rate_radps: float) -> bool:
+        """The non-holonomic constraint while the heading is unknown: the vehicle's heading
+        is the course of its velocity, ``wrap(atan2(v_N, v_E) - psi - mount_yaw) = 0`` (the
+        lateral row's linearization would turn the velocity towards a heading tens of
+        degrees off; the angle is wrapped, not linearized in it). Only without a recent
+        GPS course (too slow for one, or a receiver without velocity: the velocity comes
+        from the fixes alone, and then nothing else ever tells the heading) and while the
+        velocity's direction is known: the speed above three of its sigmas. Sigma: the
+        lateral sigma over the speed."""
+        cfg = self.cfg
+        ch = self._course_heading
+        if ch is not None and self.t_s - ch[0] <= cfg.dead_reckoning_after_s:
+            # the GPS course tells the heading (its rejection is the integrity's matter)
+            self.counts.bump("skipped", "nhc while the heading is unknown")
+            return False
+        v0, v1 = self.x.item(3), self.x.item(4)
+        sp2 = v0 * v0 + v1 * v1
+        p = self.p
+        var_v = 0.5 * (p.item(3 * (self.layout.n + 1)) + p.item(4 * (self.layout.n + 1)))
+        if not sp2 > 9.0 * var_v or not sp2 > 0.0:
+            self.counts.bump("skipped", "nhc while the heading and the velocity are unknown")
+            return False
+        lay = self.layout
+        my = lay.my
+        psi_v = self.x.item(PSI) + (self.x.item(my) if my is not None else 0.0)
+        resid = (math.atan2(v1, v0) - psi_v + math.pi) % (2.0 * math.pi) - math.pi
+        h = np.zeros((1, lay.n))
+        h[0, 3], h[0, 4], h[0, PSI] = -v1 / sp2, v0 / sp2, -1.0
+        if my is not None:
+            h[0, my] = -1.0
+        w = yaw_rate_radps
+        var = (cfg.nhc_lateral_sigma_mps**2 + (w * cfg.nhc_axle_sigma_m) ** 2) / sp2
+        # the measurement is 0: its residual is minus the wrapped prediction
+        return self._apply("nhc_course", [-resid], h, [var], math.inf)
 
     def zupt(self, yaw_rate_radps: float | None) -> None:
         """Standing still (a tuning's measurements): zero velocity and, with the bias

@@ -15,6 +15,7 @@ from agrinav_ekf import EkfBackend, EkfConfig
 from agrinav_ekf.core import EkfCore, InitialState
 from agrinav_ekf.filter import forward_pass
 from agrinav_ekf.model import (
+    PSI,
     BiasIncrements,
     ColoredDiscretizer,
     ColoredNoise,
@@ -152,8 +153,9 @@ def test_nhc_waits_for_a_known_heading():
     x[3] = 2.0
     core = _core(NHC, lay, x, np.r_[np.full(6, 1.0), np.radians(40.0) ** 2,
                                     np.full(lay.n - 7, 0.01)])
+    # the velocity (sigma 1 m/s at 2 m/s) no better known: not its angular form either
     assert not core.nhc(0.0, 0.0, 0.0)
-    assert core.counts.skipped["nhc while the heading is unknown"] == 1
+    assert core.counts.skipped["nhc while the heading and the velocity are unknown"] == 1
 
 
 def test_standstill_from_imu_and_gps_speed():
@@ -285,3 +287,28 @@ def test_gps_velocity_across_the_track_carries_the_course_noise():
     print(f"mean GPS velocity NIS at 15 m/s: {with_noise:.2f} with the course noise, "
           f"{without:.2f} without")
     assert with_noise < 1.0 < 2.0 < without
+
+
+def test_without_a_course_the_velocitys_direction_tells_an_unknown_heading():
+    # a slow rover with a receiver without velocity: its velocity (from the fixes) is
+    # known, its heading 60 deg off and unknown (sigma 40 deg); the lateral row waits
+    # for a known heading, so it stays off; the angular form turns it to the velocity's
+    # course, wrapped, without the linearization's error at 60 deg
+    lay = StateLayout(None, bias=True)
+
+    def heading_after(cfg):
+        x = np.zeros(lay.n)
+        x[3], x[PSI] = 0.4, np.radians(60.0)
+        core = _core(cfg, lay, x, np.r_[np.full(3, 1.0), np.full(3, 0.003),
+                                        np.radians(40.0) ** 2, np.full(lay.n - 7, 1e-6)])
+        for _ in range(50):
+            core.nhc(0.0, 0.0, 0.0)
+        return np.degrees(core.x[PSI] + core.x[lay.my]), core.counts
+
+    on, counts = heading_after(NHC)
+    off, counts_off = heading_after(replace(NHC, nhc_course_when_unknown=False))
+    print(f"vehicle heading after 5 s: {on:.1f} deg with the angular form, {off:.1f} deg "
+          "without (truth 0)")
+    assert counts.accepted.get("nhc_course", 0) > 0
+    assert abs(on) < 10.0 and off == pytest.approx(60.0)
+    assert counts_off.skipped["nhc while the heading is unknown"] == 50
