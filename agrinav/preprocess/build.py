@@ -240,10 +240,17 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     w_raw = case_to_tractor(gyro_case_radps, mount_rpy_rad)
     bias = np.zeros_like(w_raw)
     still = None
+    # raw rates lightly smoothed: differentiated below, and the GPS standstill's rate check
+    w_sr = lowpass1(s.gyro_tau_s, dt).run(w_raw)
     if speed is None:
         tally.note(IMU, "no speed sensor: gyro and accelerometer bias not removed")
     else:
-        still = standstill_mask(t_s, speed.moving, s, speed.confirm_s)
+        moving = speed.moving
+        if speed.source == "gps":
+            # a GPS speed below its noise is also a skid-steer vehicle turning on the spot
+            # or a rover crawling over rocks: their rates are not the gyro's bias
+            moving = moving | (np.linalg.norm(w_sr, axis=1) > s.gps_standstill_max_rate_radps)
+        still = standstill_mask(t_s, moving, s, speed.confirm_s)
         if not np.any(still):
             tally.note(IMU, "no standstill: gyro and accelerometer bias not removed")
         counts = lagged_still_counts(t_s, still, speed.lag_s)
@@ -254,7 +261,6 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
     # (the bias is constant, so its derivative is zero): the bias estimate switching on
     # at a standstill is a step that would put a spike of angular acceleration into the
     # lever-arm terms (2.6 m up on a cab roof) and so into the standstill accelerometer mean
-    w_sr = lowpass1(s.gyro_tau_s, dt).run(w_raw)
     w_s = w_sr - bias
     w_dot = backward_difference(t_s, w_sr)
     f_o = specific_force_at_origin(f_t, w_s, w_dot, vehicle.imu_lever_arm_m)

@@ -63,6 +63,11 @@ class PreprocessSettings:
         gps_standstill_margin_s: with GPS speed as the only speed, a sample joins the bias
             this long (s) after its delay-corrected report (covers reports up to 1.5 s
             apart).
+        gps_standstill_max_rate_radps: with GPS speed as the only speed, a sample whose
+            lightly smoothed raw rate (``gyro_tau_s``) exceeds this in magnitude (rad/s) is
+            moving whatever the GPS speed: a skid-steer vehicle turning on the spot, a rover
+            crawling below the receiver's speed noise (a MEMS gyro's bias is well below
+            it: 2.9 deg/s).
         mag_norm_tau_s: time constant of the running mean of the corrected magnetic field's
             magnitude, s ...
         mag_norm_tolerance: ... a sample whose magnitude departs from it by more than this
@@ -87,5 +92,6 @@ class PreprocessSettings:
     standstill_confirm_s: float = 0.5
     standstill_min_s: float = 1.0
     gps_standstill_margin_s: float = 1.5
+    gps_standstill_max_rate_radps: float = 0.05
     mag_norm_tau_s: float = 60.0
     mag_norm_tolerance: float = 0.15

@@ -303,7 +303,8 @@ class StreamingPreprocessor:
         return False
 
     def _standstill(self, st: _ImuFilters, t_s: float, w_raw: list[float],
-                    held: tuple[float, bool | None, float] | None) -> list[Any] | None:
+                    held: tuple[float, bool | None, float] | None, turning: bool = False
+                    ) -> list[Any] | None:
         """Queue one sample for its standstill verdict and judge the queued samples whose
         verdict is due (build.imu_block: the lag of HeldSpeed); returns the current
         sample's queue entry [t, gyro, level acceleration, moving, unconfirmed] when it
@@ -311,7 +312,7 @@ class StreamingPreprocessor:
         s = self.s
         gps = held is not None and held[1] is None
         moving: bool | None = True if held is None else held[1]
-        entry: list[Any] = [t_s, w_raw, None, moving, bool(moving)]
+        entry: list[Any] = [t_s, w_raw, None, moving, bool(moving), turning]
         if moving:
             # samples up to standstill_confirm_s before a moving one are not still
             confirm = max(float(s.standstill_confirm_s), 0.0)
@@ -324,10 +325,10 @@ class StreamingPreprocessor:
                else max(float(s.standstill_confirm_s), 0.0))
         current = None
         while st.pending and st.pending[0][0] <= t_s - lag:
-            tk, wk, ak, mk, bad = st.pending.popleft()
+            tk, wk, ak, mk, bad, turn = st.pending.popleft()
             if mk is None:  # GPS reports late: judged once the reports around it are in
                 assert held is not None
-                mk = not self._gps_slow(tk, held[2])
+                mk = turn or not self._gps_slow(tk, held[2])
             if self._still_step(st, tk, wk, mk, s.standstill_trim_s, not bad):
                 if ak is None:
                     current = entry
@@ -367,12 +368,15 @@ class StreamingPreprocessor:
         f_t = [m[i][0] * a_c[0] + m[i][1] * a_c[1] + m[i][2] * a_c[2] for i in range(3)]
         w_raw = [m[i][0] * g_c[0] + m[i][1] * g_c[1] + m[i][2] * g_c[2] for i in range(3)]
         v_held = None if held is None else held[0]
-        # standstill gyro and accelerometer bias (standstill.py)
-        current = self._standstill(st, t_s, w_raw, held)
+        w_sr = st.gyro.step(w_raw)  # raw rates smoothed and differentiated (build.imu_block)
+        # standstill gyro and accelerometer bias (standstill.py); with GPS speed, not
+        # while the gyro turns (build.imu_block)
+        turning = (held is not None and held[1] is None and math.sqrt(
+            w_sr[0] ** 2 + w_sr[1] ** 2 + w_sr[2] ** 2) > s.gps_standstill_max_rate_radps)
+        current = self._standstill(st, t_s, w_raw, held, turning)
         if st.n_still >= st.min_still:
             st.bias = [v / st.n_still for v in st.still_sum]
         w_t = [w_raw[i] - st.bias[i] for i in range(3)]
-        w_sr = st.gyro.step(w_raw)  # raw rates smoothed and differentiated (build.imu_block)
         w_s = [w_sr[i] - st.bias[i] for i in range(3)]
         v = st.speed.step([0.0 if v_held is None else v_held])[0]
         if st.t_prev is None:

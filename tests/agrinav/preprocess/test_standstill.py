@@ -113,3 +113,29 @@ def test_own_filter_keeps_no_vertical_accelerometer_bias():
     mean = err.mean(axis=0)
     print(f"level acceleration mean error cruising (own filter) {mean} m/s^2")
     assert abs(mean[2]) < 0.006  # the bias is 0.02
+
+
+def test_turning_on_the_spot_is_not_a_gps_standstill():
+    """canada-rover (a skid-steer rover, GPS speed only): turning on the spot and crawling
+    below the receiver's speed noise were taken as standstill, and the rates went into the
+    gyro bias: it wandered between -2.0 and +0.9 deg/s along the run (the gyro's own
+    0.6 deg/s). With the rate check the turn stays out; the still part before it counts."""
+    s = PreprocessSettings()
+    t = np.arange(0.0, 40.0, 0.01)
+    rng = np.random.default_rng(6)
+    turn = (t >= 15.0) & (t < 35.0)  # 0.4 rad/s about the vertical, GPS speed ~0
+    gyro = GYRO_BIAS + 0.01 * rng.standard_normal((t.size, 3))
+    gyro[:, 2] += np.where(turn, 0.4, 0.0)
+    accel = np.column_stack([np.zeros_like(t), np.zeros_like(t), np.full_like(t, G)])
+    accel += 0.03 * rng.standard_normal(accel.shape)
+    tv = np.arange(0.5, 40.0, 1.0)
+    vel = GpsVelocityBlock(t_s=tv, speed_mps=np.full(tv.size, 0.05),
+                           course_rad=np.zeros(tv.size), vel_en_mps=np.zeros((tv.size, 2)))
+    ax = AxisNoiseModel(A=np.array([[-0.1]]), B=np.array([0.5]), C=np.array([1.0]))
+    rec = ReceiverModel("r", ax, ax)
+    held = forward_speed_at(t, None, None, vel, s, rec)
+    assert held is not None and held.source == "gps"
+    imu = imu_block(t, accel, gyro, None, np.zeros(3), VehicleConfig(), held, s, Tally())
+    err = np.degrees(imu.gyro_bias_radps[-1] - GYRO_BIAS)
+    print(f"gyro bias error after 20 s turning on the spot: {err} deg/s")
+    assert np.all(np.abs(err) < 0.1)
