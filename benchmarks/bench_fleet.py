@@ -1,12 +1,15 @@
 """Benchmark: a fleet of simulated one-hour runs (mixed drives, seeds, outages) through
-``agrinav batch`` with 2 workers: total wall time, CPU time per hour of log; then the same
-batch into a fresh folder killed with SIGKILL half way (the batch and its workers, as a lost
-machine) and the same command again: what it redid, and its wall time.
+``agrinav batch`` with 2 workers: total wall time, CPU time per hour of log, and a resumed
+run after a SIGKILL half way. By default the batch itself is killed with SIGKILL (the batch
+and its workers, as a lost machine) once half of the runs are finished, and the same command
+is run again: what it redid, the wall time before the kill and of the resume (together the
+fleet's wall time: the work lost is only the runs in flight), CPU per hour of log from the
+tasks. ``--whole`` first runs the batch uninterrupted into its own folder (twice the cost).
 
 Run by hand (heavy: the machine is shared):
 
     nice -n 10 .venv/bin/python benchmarks/bench_fleet.py [--runs 50] [--hours 1]
-        [--workers 2] [--backends ...] [--no-figures]
+        [--workers 2] [--backends ...] [--no-figures] [--whole | --no-kill]
 
 The runs are simulated once into ``--cache`` (``agrinav simulate``; parallel-i,
 parallel-ii, around-field, random, road in turn, seed = index, a 60 s outage in the middle
@@ -70,7 +73,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--backends", default=None, help="comma-separated (default: all)")
     ap.add_argument("--no-figures", action="store_true")
-    ap.add_argument("--no-kill", action="store_true", help="skip the SIGKILL and resume")
+    ap.add_argument("--no-kill", action="store_true", help="only the whole batch, no SIGKILL")
+    ap.add_argument("--whole", action="store_true",
+                    help="also the whole batch uninterrupted first (twice the cost)")
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "agrinav-bench"))
     args = ap.parse_args()
     print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -85,13 +90,19 @@ def main() -> None:
                 c += ["--backends", args.backends]
             return c + (["--no-figures"] if args.no_figures else [])
 
-        wall, cpu, doc = batch(cmd(tmp / "whole"))
-        t = doc["totals"]
-        print(f"\n== {t['runs']} runs ({t['hours_processed']:.1f} h of log), "
-              f"{args.workers} workers, back ends {', '.join(doc['options']['backends'])}")
-        print(f"total wall time {wall:.0f} s ({t['hours_processed'] * 3600 / wall:.0f}x real "
-              f"time); CPU {cpu:.0f} s of processes, {t['cpu_s']:.0f} s in the tasks: "
-              f"{t['cpu_s_per_hour_of_log']:.1f} s CPU per hour of log; {t['failed']} failed")
+        def totals(doc: dict, wall: float, cpu: float, what: str) -> None:
+            t = doc["totals"]
+            print(f"\n== {what}: {t['runs']} runs ({t['hours_processed']:.1f} h of log), "
+                  f"{args.workers} workers, back ends {', '.join(doc['options']['backends'])}")
+            print(f"wall time {wall:.0f} s ({t['hours_processed'] * 3600 / wall:.0f}x real "
+                  f"time); CPU {cpu:.0f} s of processes, {t['cpu_s']:.0f} s in the tasks: "
+                  f"{t['cpu_s_per_hour_of_log']:.1f} s CPU per hour of log; {t['failed']} "
+                  "failed", flush=True)
+
+        whole = None
+        if args.whole or args.no_kill:
+            wall, cpu, whole = batch(cmd(tmp / "whole"))
+            totals(whole, wall, cpu, "the whole batch, uninterrupted")
         if args.no_kill:
             return
         out = tmp / "killed"
@@ -105,15 +116,19 @@ def main() -> None:
         proc.wait()
         killed_after = time.perf_counter() - t0
         done = sorted(p.parent.name for p in out.glob("*/result.json"))
-        wall2, _, doc2 = batch(cmd(out))
+        wall2, cpu2, doc2 = batch(cmd(out))
         redone = sorted(r["name"] for r in doc2["runs"] if not r["cached"])
         overlap = set(redone) & set(done)
         print(f"\n== SIGKILL after {killed_after:.0f} s with {len(done)} of {args.runs} runs "
               f"finished; the same command again: {len(redone)} runs redone "
               f"({doc2['totals']['reused']} reused, {len(overlap)} finished ones redone) in "
               f"{wall2:.0f} s")
-        same = [r["name"] for r in doc2["runs"]] == [r["name"] for r in doc["runs"]]
-        print(f"the resumed report ranks the runs as the whole batch did: {same}")
+        totals(doc2, killed_after + wall2, cpu2,
+               "killed half way and resumed (wall of both parts; process CPU of the resume "
+               "alone, the killed workers' is not counted; the tasks' CPU is every run's)")
+        if whole is not None:
+            same = [r["name"] for r in doc2["runs"]] == [r["name"] for r in whole["runs"]]
+            print(f"the resumed report ranks the runs as the whole batch did: {same}")
     print(f"\nload average (1 min) {os.getloadavg()[0]:.1f}")
 
 
