@@ -174,8 +174,25 @@ def enu_to_geodetic(pos_enu_m: np.ndarray, crs: str) -> np.ndarray:
 
 def level_from_tractor(roll_rad, pitch_rad) -> np.ndarray:
     """``Ry(pitch) Rx(roll)``: tractor axes to the level heading frame (x horizontal along
-    the heading, z up); the global frame is one more ``Rz(heading)`` away. (..., 3, 3)."""
-    return rot_y(pitch_rad) @ rot_x(roll_rad)
+    the heading, z up); the global frame is one more ``Rz(heading)`` away. (..., 3, 3).
+
+    Written out entry by entry: each entry of the product has one term that is not a
+    multiple of an exact 0, so it is that term, bit for bit the matrix product (``+ 0.0``
+    gives a zero the sign the product's sum gives it); a whole run's samples at once.
+    """
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    out = np.empty(np.broadcast_shapes(np.shape(cr), np.shape(cp)) + (3, 3))
+    out[..., 0, 0] = cp + 0.0
+    out[..., 0, 1] = sp * sr + 0.0
+    out[..., 0, 2] = sp * cr + 0.0
+    out[..., 1, 0] = 0.0
+    out[..., 1, 1] = cr + 0.0
+    out[..., 1, 2] = -sr + 0.0
+    out[..., 2, 0] = -sp + 0.0
+    out[..., 2, 1] = cp * sr + 0.0
+    out[..., 2, 2] = cp * cr + 0.0
+    return out
 
 
 def euler_rate_matrix(roll_rad, pitch_rad) -> np.ndarray:

@@ -204,16 +204,20 @@ def fit_magnetometer(t_s: np.ndarray, mag_tractor: np.ndarray, roll_rad: np.ndar
     n_cand = 0
     for k, d in enumerate(delays):  # a few dozen small least-squares problems
         ref, ok = _course_reference(t, gt, cu, good, d)
-        if ok.sum() < 30:
+        sel = np.flatnonzero(ok)
+        if sel.size < 30:
             continue
-        p, h = _fit_linear(m[ok], rl[ok], ref[ok], kappa, prior_weight)
+        # each subset gathered once for the fit and its residual (the same values as a
+        # mask would take)
+        m_k, rl_k, ref_k = m[sel], rl[sel], ref[sel]
+        p, h = _fit_linear(m_k, rl_k, ref_k, kappa, prior_weight)
         try:
             cal = _calibration_from_fit(p, h, d, np.nan)
         except EstimationError:
             continue
-        res = wrap_angle(mag_heading_rad(m[ok], roll[ok], pitch[ok], cal, rl[ok]) - ref[ok])
+        res = wrap_angle(mag_heading_rad(m_k, roll[sel], pitch[sel], cal, rl_k) - ref_k)
         rms[k] = float(np.sqrt(np.mean(res ** 2)))
-        n_cand = max(n_cand, int(ok.sum()))
+        n_cand = max(n_cand, int(sel.size))
     if not np.any(np.isfinite(rms)):
         raise InputError(
             f"magnetometer calibration: fewer than 30 samples at speed > {min_speed_mps} m/s "

@@ -31,7 +31,7 @@ from agrinav.calibration.mounting import (
 from agrinav.config import Calibration, load_calibration, merge_calibrations
 from agrinav.errors import ConfigError, InputError
 from agrinav.frames import geodetic_to_enu, mounting_matrix, resolve_crs, rot_z
-from agrinav.preprocess.build import build_stream
+from agrinav.preprocess.build import BuildMemo, build_stream
 from agrinav.preprocess.imu import mounting_rpy
 from agrinav.runformat import Run
 from agrinav.stream import MeasurementStream
@@ -52,8 +52,9 @@ def dipole_inclination_rad(lat_deg: float, lon_deg: float) -> float:
     return math.atan(2.0 * math.tan(lat_m))
 
 
-def _stream(run: Run, calibration: Calibration | None) -> MeasurementStream:
-    return build_stream(run, calibration=calibration)
+def _stream(run: Run, calibration: Calibration | None, memo: BuildMemo | None = None
+            ) -> MeasurementStream:
+    return build_stream(run, calibration=calibration, memo=memo)
 
 
 def _mount(run: Run, calibration: Calibration | None) -> np.ndarray:
@@ -61,7 +62,8 @@ def _mount(run: Run, calibration: Calibration | None) -> np.ndarray:
 
 
 def magnetometer_from_run(run: Run, calibration: Calibration | None = None,
-                          inclination_rad: float | None = None, **options: float) -> MagFit:
+                          inclination_rad: float | None = None, memo: BuildMemo | None = None,
+                          **options: float) -> MagFit:
     """Fit the magnetometer calibration of a run (paper Section III.A).
 
     Args:
@@ -70,6 +72,7 @@ def magnetometer_from_run(run: Run, calibration: Calibration | None = None,
             ignored.
         inclination_rad: the Earth field's inclination, rad (default: a dipole model at the
             first fix).
+        memo: shared with a later build of the same run (it reuses this one's IMU block).
         options: passed to :func:`~agrinav.calibration.magnetometer.fit_magnetometer`.
 
     Raises:
@@ -80,7 +83,7 @@ def magnetometer_from_run(run: Run, calibration: Calibration | None = None,
         raise InputError(f"{run.path}: run has no magnetometer samples (/imu 'mag' field)")
     base = None if calibration is None or calibration.mounting is None else \
         Calibration(mounting=calibration.mounting)
-    stream = _stream(run, base)
+    stream = _stream(run, base, memo)
     if stream.gps_vel is None or len(stream.gps_vel) < 3:
         raise InputError(f"{run.path}: run has no GPS course (/gps/velocity) to calibrate "
                          f"the magnetometer against")

@@ -24,7 +24,7 @@ from agrinav.calibration.runs import magnetometer_from_run
 from agrinav.config import Calibration, ReceiverModel, load_receiver
 from agrinav.errors import AgrinavError, InputError
 from agrinav.preprocess import PreprocessSettings, build_stream
-from agrinav.preprocess.build import calibration_from_metadata
+from agrinav.preprocess.build import BuildMemo, calibration_from_metadata
 from agrinav.runformat import Run
 from agrinav.stream import MeasurementStream
 
@@ -91,16 +91,19 @@ def prepare_stream(run: Run, settings: StreamSettings | None = None) -> Prepared
                          "cheap receiver's fixes)")
     calibration = s.calibration if s.calibration is not None else calibration_from_metadata(run)
 
+    # the self-calibration's build leaves its IMU block to the final build (BuildMemo)
+    memo = BuildMemo()
+
     def build(cal: Calibration | None) -> MeasurementStream:
         return build_stream(run, crs=s.crs, calibration=cal, receiver=s.receiver,
-                            settings=s.preprocess)
+                            settings=s.preprocess, memo=memo)
 
     imu = run.get("/imu")
     has_mag = imu is not None and imu.has("mag")
     if not has_mag or (calibration is not None and calibration.magnetometer is not None):
         return PreparedStream(build(calibration))
     try:
-        fit = magnetometer_from_run(run, calibration)
+        fit = magnetometer_from_run(run, calibration, memo=memo)
     except AgrinavError as exc:
         return PreparedStream(build(calibration), (
             f"the run has a magnetometer but no calibration, and calibrating it on the run "

@@ -8,7 +8,7 @@ mode sees the numbers the batch path gives; see ``streaming.py`` for the few dif
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -211,6 +211,68 @@ def forward_speed_at(t_s: np.ndarray, wheel: SpeedBlock | None, radar: SpeedBloc
     return HeldSpeed(held, known, moving, confirm, name, confirm)
 
 
+class _RecordingTally(Tally):
+    """A tally that also keeps its calls in order, to be replayed on another tally."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple[str, tuple[str, str, int]]] = []
+
+    def add(self, sensor: str, reason: str, n: int = 1) -> None:
+        self.calls.append(("add", (sensor, reason, int(n))))
+        super().add(sensor, reason, n)
+
+    def note(self, sensor: str, reason: str) -> None:
+        self.calls.append(("note", (sensor, reason, 1)))
+        super().note(sensor, reason)
+
+
+def _same(a: object, b: object) -> bool:
+    """Inputs equal value for value (arrays element by element, NaN equal to NaN)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
+            return False
+        if a is b:
+            return True
+        return a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(
+            a, b, equal_nan=a.dtype.kind in "fc"))
+    if isinstance(a, tuple) and isinstance(b, tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return type(a) is type(b) and a == b
+
+
+@dataclass
+class BuildMemo:
+    """What one :func:`build_stream` of a run leaves for the next build of the same run:
+    its IMU block with the block's inputs and the tally calls it made.
+
+    :func:`agrinav.pipeline.prepare_stream` builds a run twice (once to self-calibrate the
+    magnetometer, once with that calibration); the IMU block, most of a build's cost, has
+    the same inputs both times unless its forward speed comes from the GPS course, whose
+    delay the calibration changes. A build with equal inputs (compared value for value)
+    takes the block and replays its tally calls, so the stream and its report are the ones
+    a fresh build gives.
+    """
+
+    inputs: tuple = ()
+    block: ImuBlock | None = None
+    calls: list[tuple[str, tuple[str, str, int]]] = field(default_factory=list)
+
+    def imu_block(self, tally: Tally, args: tuple, inputs: tuple) -> ImuBlock:
+        """:func:`imu_block` of ``args`` (its positional arguments before the tally), whose
+        values are ``inputs`` (the same, with any record of arrays as a tuple of them)."""
+        if self.block is None or not _same(self.inputs, inputs):
+            rec = _RecordingTally()
+            self.block = imu_block(*args, rec)
+            self.inputs, self.calls = inputs, rec.calls
+        for kind, (sensor, reason, n) in self.calls:
+            if kind == "add":
+                tally.add(sensor, reason, n)
+            else:
+                tally.note(sensor, reason)
+        return self.block
+
+
 def imu_design_dt_s(t_s: np.ndarray) -> float:
     """The sample period the IMU filters are designed for: the median interval, s."""
     if t_s.shape[0] < 2:
@@ -324,7 +386,8 @@ def imu_block(t_s: np.ndarray, accel_case_mps2: np.ndarray, gyro_case_radps: np.
 
 def build_stream(run: Run, crs: str | None = None, calibration: Calibration | None = None,
                  receiver: ReceiverModel | None = None,
-                 settings: PreprocessSettings | None = None) -> MeasurementStream:
+                 settings: PreprocessSettings | None = None,
+                 memo: BuildMemo | None = None) -> MeasurementStream:
     """Preprocess a whole run into the measurement stream both back ends consume.
 
     Args:
@@ -336,6 +399,8 @@ def build_stream(run: Run, crs: str | None = None, calibration: Calibration | No
         receiver: the cheap receiver's model; default ``run.vehicle.receiver`` loaded with
             :func:`agrinav.config.load_receiver`.
         settings: preprocessing constants (default :class:`PreprocessSettings`).
+        memo: shared by builds of the same run: a later build reuses an earlier one's IMU
+            block when its inputs are equal (:class:`BuildMemo`; the stream is the same).
 
     Raises:
         InputError: the run has no usable GPS fix; an unknown CRS.
@@ -385,8 +450,15 @@ def build_stream(run: Run, crs: str | None = None, calibration: Calibration | No
         mount = mounting_rpy(run.vehicle, calibration)
         euler = ic.data.get("euler_rad") if ic.has("euler_rad") else None
         held = forward_speed_at(t_imu, wheel, radar, gps_vel, s, receiver)
-        imu = imu_block(t_imu, ic["accel_mps2"], ic["gyro_radps"], euler, mount, run.vehicle,
-                        held, s, tally)
+        if memo is None:
+            imu = imu_block(t_imu, ic["accel_mps2"], ic["gyro_radps"], euler, mount,
+                            run.vehicle, held, s, tally)
+        else:
+            args = (t_imu, ic["accel_mps2"], ic["gyro_radps"], euler, mount, run.vehicle,
+                    held, s)
+            held_values = None if held is None else tuple(getattr(held, f.name)
+                                                          for f in fields(held))
+            imu = memo.imu_block(tally, args, args[:6] + (held_values, s))
         if ic.has("mag"):
             mag_t = case_to_tractor(np.asarray(ic.data["mag"], dtype=float), mount)
             mag_heading = heading_block(t_imu, mag_t, imu.roll_rad, imu.pitch_rad,

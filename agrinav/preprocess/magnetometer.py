@@ -57,8 +57,17 @@ def mag_heading_rad(mag_tractor: np.ndarray, roll_rad: np.ndarray | float,
     Returns:
         (N,) heading in [-pi, pi), rad. Samples with a non-finite input give NaN.
     """
-    lv = level_field(corrected_field(mag_tractor, cal), roll_rad, pitch_rad, rotation)
-    psi = np.arctan2(lv[..., 0], lv[..., 1]) + cal.heading_offset_rad
+    return heading_of_corrected(corrected_field(mag_tractor, cal), roll_rad, pitch_rad,
+                                cal.heading_offset_rad, rotation)
+
+
+def heading_of_corrected(field: np.ndarray, roll_rad: np.ndarray | float,
+                         pitch_rad: np.ndarray | float, heading_offset_rad: float,
+                         rotation: np.ndarray | None = None) -> np.ndarray:
+    """:func:`mag_heading_rad` of a field already corrected (:func:`corrected_field`, any
+    unit; roll, pitch, the calibration's heading offset in rad), rad ENU in [-pi, pi)."""
+    lv = level_field(field, roll_rad, pitch_rad, rotation)
+    psi = np.arctan2(lv[..., 0], lv[..., 1]) + heading_offset_rad
     return np.asarray(wrap_angle(psi))
 
 
@@ -87,11 +96,12 @@ def heading_block(t_s: np.ndarray, mag_tractor: np.ndarray, roll_rad: np.ndarray
     if not np.any(have):
         return None
     cal = calibration.magnetometer
-    psi = np.asarray(mag_heading_rad(mag_tractor[have], roll_rad[have], pitch_rad[have],
-                                     cal), dtype=float)
+    field = corrected_field(mag_tractor[have], cal)  # once, for the heading and its norm
+    psi = np.asarray(heading_of_corrected(field, roll_rad[have], pitch_rad[have],
+                                          cal.heading_offset_rad), dtype=float)
     finite = np.isfinite(psi)
     tally.add(MAG, "flagged: heading not finite (valid=False)", int(np.sum(~finite)))
-    norm = np.linalg.norm(corrected_field(mag_tractor[have], cal), axis=1)
+    norm = np.linalg.norm(field, axis=1)
     calm = field_undisturbed(norm, dt_s, s)
     tally.add(MAG, "flagged: field magnitude disturbed (valid=False)",
               int(np.sum(finite & ~calm)))

@@ -170,3 +170,18 @@ def test_eq9_euler_rate_matrix_against_numerical_attitude_derivative():
         np.testing.assert_allclose(euler_rate_matrix(rpy[0], rpy[1]) @ w, d, atol=1e-7)
     e = euler_rate_matrix(np.zeros(4), np.zeros(4))
     np.testing.assert_allclose(e, np.broadcast_to(np.eye(3), (4, 3, 3)))
+
+
+def test_level_from_tractor_is_the_matrix_product_bit_for_bit():
+    """The entry-by-entry form is Ry(pitch) @ Rx(roll) exactly (zeros' signs too), so the
+    magnetometer heading and its fit are unchanged by it; scalars broadcast like arrays."""
+    rng = np.random.default_rng(7)
+    roll, pitch = rng.normal(scale=1.5, size=(2, 5000))
+    roll[:40], pitch[40:80], roll[80:120], pitch[120:160] = 0.0, 0.0, -0.0, -0.0
+    roll[160:180], pitch[180:200] = np.pi, np.pi / 2
+    for r, p in ((roll, pitch), (0.3, -0.2), (-0.0, 0.0), (0.1, np.array([0.2, -0.0]))):
+        want = rot_y(p) @ rot_x(r)
+        got = level_from_tractor(r, p)
+        assert got.shape == want.shape
+        assert np.array_equal(got, want)
+        assert np.array_equal(np.signbit(got), np.signbit(want))

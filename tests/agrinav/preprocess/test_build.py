@@ -321,3 +321,30 @@ def test_negative_gps_speed_skipped():
     assert len(b) == 1 and b.delay_s == 2.0
     assert tally.counts[("gps velocity", "skipped: negative speed over ground")] == 1
     assert tally.counts[("gps velocity", "skipped: non-finite speed or course")] == 1
+
+
+def test_a_memo_reuses_the_imu_block_only_for_equal_inputs(drive):
+    """A second build sharing a BuildMemo takes the first build's IMU block (the same
+    object, its tally entries replayed) when the block's inputs are equal, as with another
+    GPS course delay while the wheels give the speed; the stream is the one a fresh build
+    gives. Changed inputs (the mounting; the delay when GPS gives the speed) recompute it."""
+    from support.identical import assert_identical
+
+    from agrinav.config import MagCalibration
+    from agrinav.preprocess.build import BuildMemo
+
+    delayed = Calibration(magnetometer=MagCalibration(course_delay_s=0.7))
+    tilted = Calibration(mounting=MountingCalibration(roll_rad=0.01, pitch_rad=0.0))
+    for speeds in (True, False):
+        run = make_run(drive, speeds=speeds)
+        memo = BuildMemo()
+        first = build_stream(run, receiver=receiver(), memo=memo)
+        again = build_stream(run, receiver=receiver(), memo=memo, calibration=delayed)
+        assert again.gps_vel.delay_s == 0.7 != first.gps_vel.delay_s
+        assert (again.imu is first.imu) is speeds
+        assert_identical(again, build_stream(run, receiver=receiver(), calibration=delayed),
+                         "memo build")
+        other = build_stream(run, receiver=receiver(), memo=memo, calibration=tilted)
+        assert other.imu is not first.imu and other.imu is not again.imu
+        assert_identical(other, build_stream(run, receiver=receiver(), calibration=tilted),
+                         "recomputed")
