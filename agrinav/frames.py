@@ -123,6 +123,16 @@ def _utm_exception_zone(lat_deg: float, lon_deg: float) -> int | None:
     return None
 
 
+def _utm_band_zone(lat_deg: float, lon_deg: float) -> int | None:
+    """The zone of a point strictly inside UTM's latitudes and off a zone edge: its 6-degree
+    band, as EPSG's areas of use give it (a test holds the two equal); None for the rest,
+    which pyproj's lookup decides. pyproj's database query costs about 0.1 s of CPU, a
+    noticeable part of ``agrinav run`` on a short run."""
+    if -80.0 < lat_deg < 84.0 and -180.0 <= lon_deg < 180.0 and lon_deg % 6.0 != 0.0:
+        return int((lon_deg + 180.0) // 6.0) + 1
+    return None
+
+
 @lru_cache(maxsize=256)
 def _utm_zone_from_pyproj(lat_deg: float, lon_deg: float) -> int:
     from pyproj.aoi import AreaOfInterest
@@ -152,7 +162,8 @@ def utm_crs_for(lat_deg: float, lon_deg: float) -> str:
     if not (np.isfinite(lat_deg) and np.isfinite(lon_deg)):
         raise InputError("cannot choose a UTM zone from a non-finite position")
     lat, lon = float(lat_deg), (float(lon_deg) + 180.0) % 360.0 - 180.0
-    zone = _utm_exception_zone(lat, lon) or _utm_zone_from_pyproj(lat, lon)
+    zone = _utm_exception_zone(lat, lon) or _utm_band_zone(lat, lon) or \
+        _utm_zone_from_pyproj(lat, lon)
     return f"EPSG:{32600 + zone if lat >= 0 else 32700 + zone}"
 
 

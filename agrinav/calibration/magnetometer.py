@@ -18,7 +18,7 @@ import numpy as np
 from agrinav.config import MagCalibration
 from agrinav.errors import EstimationError, InputError
 from agrinav.frames import level_from_tractor, wrap_angle
-from agrinav.preprocess.magnetometer import mag_heading_rad
+from agrinav.preprocess.magnetometer import mag_heading_rad, rotate_transposed
 
 # ------------------------------------------------------------------------ calibration
 
@@ -71,7 +71,7 @@ def _fit_linear(mag: np.ndarray, rl: np.ndarray, psi: np.ndarray, kappa: float,
     and h are collinear, so a weak prior holds the third column at an isotropic sensor's
     (0, 0, mean(P00, P11))."""
     e = np.stack([np.sin(psi), np.cos(psi), np.full_like(psi, kappa)], -1)
-    g = np.einsum("nji,nj->ni", rl, e)  # Rl^T e
+    g = rotate_transposed(rl, e)  # Rl^T e
     n = psi.size
     # Unknowns theta = [P row-major (9), h (3)]. Every field component r has the same
     # regressors [g, 1], so the normal equations are three copies of one 4x4 block (plus

@@ -30,7 +30,29 @@ def level_field(mag_tractor: np.ndarray, roll_rad: np.ndarray | float,
     m = np.asarray(mag_tractor, dtype=float)
     r = level_from_tractor(np.asarray(roll_rad, dtype=float),
                            np.asarray(pitch_rad, dtype=float)) if rotation is None else rotation
-    return np.einsum("...ij,...j->...i", r, m)
+    return rotate(r, m)
+
+
+def rotate(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``r @ v`` for rotations (..., 3, 3) and vectors (..., 3), each row a sum of three
+    products, added as ``np.einsum("...ij,...j->...i")`` adds them (first, third, second:
+    the numbers the heading and its fit always had, a test holds them); column by column
+    instead of einsum's general loop, several times faster on a run's samples."""
+    out = np.empty(np.broadcast_shapes(r.shape[:-1], v.shape))
+    for i in range(3):
+        out[..., i] = (r[..., i, 0] * v[..., 0] + r[..., i, 2] * v[..., 2]) + \
+            r[..., i, 1] * v[..., 1]
+    return out
+
+
+def rotate_transposed(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``r^T @ v`` for rotations (..., 3, 3) and vectors (..., 3), summed in order as
+    ``np.einsum("nji,nj->ni")`` sums (a test holds them equal)."""
+    out = np.empty(np.broadcast_shapes(r.shape[:-1], v.shape))
+    for i in range(3):
+        out[..., i] = (r[..., 0, i] * v[..., 0] + r[..., 1, i] * v[..., 1]) + \
+            r[..., 2, i] * v[..., 2]
+    return out
 
 
 def corrected_field(mag_tractor: np.ndarray, cal: MagCalibration) -> np.ndarray:

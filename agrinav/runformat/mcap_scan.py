@@ -39,7 +39,6 @@ class _Scan:
     channel_meta: dict[int, dict[str, str]] = field(default_factory=dict)
 
 
-_INDEX_ENTRY = np.dtype([("t", "<u8"), ("offset", "<u8")])
 _PAYLOAD_HEAD = np.frombuffer(b'{"t_ns":', dtype=np.uint8)
 
 
@@ -69,13 +68,16 @@ def _flush_chunk(scan: _Scan) -> None:
         return
     offs = cids = times = None
     u8 = np.frombuffer(data, dtype=np.uint8)
+    # (n, 2) rows of (log time, offset); plain u8 columns, not a structured dtype, whose
+    # field access is slow on a chunk's few thousand entries
     entries = np.concatenate([e for _, e in index]) if index else None
     # an index pointing outside the chunk is not used (the records are walked instead)
-    if entries is not None and entries.size and int(entries["offset"].max()) < u8.size:
-        cids = np.concatenate([np.full(e.size, c, dtype=np.int64) for c, e in index])
-        order = np.argsort(entries["offset"], kind="stable")
-        offs = entries["offset"][order].astype(np.int64)
-        cids, times = cids[order], entries["t"][order]
+    if entries is not None and entries.size and int(entries[:, 1].max()) < u8.size:
+        cids = np.repeat(np.array([c for c, _ in index], dtype=np.int64),
+                         [e.shape[0] for _, e in index])
+        order = np.argsort(entries[:, 1], kind="stable")
+        offs = entries[order, 1].astype(np.int64)
+        cids, times = cids[order], entries[order, 0]
     else:
         if entries is not None and entries.size:
             scan.broken = scan.broken or (f"chunk at byte {at} has a message index pointing "
@@ -90,16 +92,18 @@ def _flush_chunk(scan: _Scan) -> None:
                 cids is None or np.array_equal(chans, cids)):
             if times is None:
                 times = u8[offs[:, None] + np.arange(15, 23)].copy().view("<u8")[:, 0]
-            starts, ends_l = (offs + 31).tolist(), ends.tolist()
+            starts = offs + 31
             for cid in np.unique(chans).tolist():
                 ch = scan.channels.get(cid)
+                mine = chans == cid
                 if scan.want is not None and ch is not None and ch[0] not in scan.want:
-                    first = int(times[chans == cid].min())
+                    first = int(times[mine].min())
                     scan.unread_first_ns[cid] = min(first, scan.unread_first_ns.get(cid, first))
                     continue
-                sel = np.flatnonzero(chans == cid).tolist()
-                scan.payloads.setdefault(cid, []).extend([data[starts[i]:ends_l[i]] for i in sel])
-                scan.log_times.setdefault(cid, []).extend(times[sel].tolist())
+                scan.payloads.setdefault(cid, []).extend(
+                    [data[a:b] for a, b in zip(starts[mine].tolist(), ends[mine].tolist(),
+                                               strict=True)])
+                scan.log_times.setdefault(cid, []).extend(times[mine].tolist())
             return
     note = _records(data, 0, len(data), scan, " inside a chunk")
     if note:
@@ -169,8 +173,8 @@ def _records(buf: bytes, pos: int, end: int, scan: _Scan, where: str) -> str:
             nbytes = int.from_bytes(buf[body + 2:body + 6], "little")
             if 6 + nbytes <= length and nbytes % 16 == 0:
                 scan.pending_index.append(
-                    (cid, np.frombuffer(buf, dtype=_INDEX_ENTRY, count=nbytes // 16,
-                                        offset=body + 6)))
+                    (cid, np.frombuffer(buf, dtype="<u8", count=nbytes // 8,
+                                        offset=body + 6).reshape(-1, 2)))
             pos = body + length
             continue
         if not where:

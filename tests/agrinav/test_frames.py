@@ -185,3 +185,19 @@ def test_level_from_tractor_is_the_matrix_product_bit_for_bit():
         assert got.shape == want.shape
         assert np.array_equal(got, want)
         assert np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_the_band_zone_is_pyprojs_lookup_inside_the_bands():
+    """The arithmetic zone (inside UTM's latitudes, off the edges) equals pyproj's lookup
+    of EPSG's areas of use; edges and the latitude limits are left to the lookup."""
+    from agrinav.frames import _utm_band_zone, _utm_zone_from_pyproj
+
+    rng = np.random.default_rng(3)
+    points = list(zip(rng.uniform(-79.99, 83.99, 20), rng.uniform(-180.0, 180.0, 20),
+                      strict=True)) + [(60.2, 24.9), (0.0, 3.0), (-0.001, 5.999), (83.9, -179.9)]
+    for lat, lon in points:
+        assert _utm_band_zone(float(lat), float(lon)) == \
+            _utm_zone_from_pyproj(float(lat), float(lon)), (lat, lon)
+    assert _utm_band_zone(10.0, 6.0) is None and _utm_band_zone(84.0, 3.0) is None
+    assert _utm_band_zone(-80.0, 3.0) is None
+
