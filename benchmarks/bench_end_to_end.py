@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+BACKENDS_ALL = ("gps", "ekf", "ekf-tracked", "ekf-nhc", "ekf-smooth", "fg", "fg-batch")
 BASELINE = "b62fefd"
 """main just before issue 15's work landed (the reader, preprocessing and writers as they
 were, the back ends as they are)."""
@@ -216,7 +217,8 @@ def main() -> None:
     ap.add_argument("--scale", default="600,3600,14400",
                     help="scale-table run lengths, s (default 600,3600,14400; 43200 = 12 h "
                     "takes long)")
-    ap.add_argument("--scale-backends", default="gps,ekf,ekf-tracked,ekf-smooth,fg,fg-batch")
+    ap.add_argument("--scale-backends", default=",".join(BACKENDS_ALL),
+                    help="default: every back end")
     ap.add_argument("--no-scale", action="store_true", help="skip the scale table")
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "agrinav-bench"),
                     help="where the simulated runs are kept")
