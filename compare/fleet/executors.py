@@ -9,8 +9,11 @@ dask is imported only for a scheduler (the optional ``dask`` extra).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
@@ -49,6 +52,21 @@ def _dask():
     return distributed
 
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent() -> None:
+    """A pool worker's initializer: on Linux, the kernel sends the worker SIGTERM when the
+    batch process that started it ends, however it ends (SIGTERM or SIGKILL to that process
+    alone left its workers running a run nobody would collect). Elsewhere a no-op."""
+    if not sys.platform.startswith("linux"):
+        return
+    with suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+    if os.getppid() == 1:  # the parent ended before the request took effect
+        os._exit(1)
+
+
 @contextmanager
 def open_executor(workers: int, scheduler: str | None = None) -> Iterator[Workers]:
     """The executor of a batch, shut down on exit (pending tasks cancelled).
@@ -66,7 +84,10 @@ def open_executor(workers: int, scheduler: str | None = None) -> Iterator[Worker
         raise InputError(f"--workers must be at least 1, got {workers}")
     if scheduler is None:
         # spawn: a worker never inherits a forked copy of threads (GTSAM's, matplotlib's)
-        pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        # (the pool is started from this thread: a worker's parent-death signal follows the
+        # thread that forked it)
+        pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                      initializer=die_with_parent)
         try:
             yield Workers(pool, 2 * workers, f"{workers} local processes")
         finally:

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+from contextlib import suppress
 from pathlib import Path
 
 import pytest
@@ -129,3 +130,42 @@ def test_sigkill_half_way_then_the_same_command_redoes_only_the_rest(local, flee
     assert doc["totals"]["computed"] == RUNS - len(before)
     assert doc["totals"]["reused"] == len(before)
     assert numbers(doc) == numbers(_fleet(local))
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        kids |= {int(k) for k in task.read_text().split()}
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal "
+                    "and /proc are Linux's")
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_the_pool_workers_end_with_the_batch_process(how, fleet_dir, tmp_path):
+    # a signal to the batch process alone (a service manager's stop, the OOM killer), not to
+    # its group: its pool workers must not go on computing runs nobody collects
+    proc = subprocess.Popen(_cli(fleet_dir, tmp_path / "out", "--workers", "2",
+                                 "--force"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        # the spawn context starts a resource tracker too: wait for two workers beyond it
+        wait_until(lambda: len(_children(proc.pid)) >= 3 or proc.poll() is not None, 120,
+                   "the batch's pool workers")
+        workers = _children(proc.pid)
+        assert proc.poll() is None and len(workers) >= 3
+        os.kill(proc.pid, how)
+        proc.wait(timeout=30)
+        wait_until(lambda: not any(_alive(w) for w in workers), 60,
+                   "the workers to end with their batch")
+    finally:
+        with suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
