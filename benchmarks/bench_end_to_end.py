@@ -32,6 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from agrinav.sim.run import MAX_DURATION_S
+
 REPO = Path(__file__).resolve().parents[1]
 BACKENDS_ALL = ("gps", "ekf", "ekf-tracked", "ekf-nhc", "ekf-smooth", "fg", "fg-batch")
 BASELINE = "b62fefd"
@@ -215,14 +217,17 @@ def main() -> None:
     ap.add_argument("--backends", default="ekf,fg", help="side by side (default ekf,fg)")
     ap.add_argument("--repeat", type=int, default=2, help="side by side: best of N (2)")
     ap.add_argument("--scale", default="600,3600,14400",
-                    help="scale-table run lengths, s (default 600,3600,14400; 43200 = 12 h "
-                    "takes long)")
+                    help="scale-table run lengths, s (default 600,3600,14400; at most "
+                    f"{MAX_DURATION_S:g}, the simulator's limit)")
     ap.add_argument("--scale-backends", default=",".join(BACKENDS_ALL),
                     help="default: every back end")
     ap.add_argument("--no-scale", action="store_true", help="skip the scale table")
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "agrinav-bench"),
                     help="where the simulated runs are kept")
     args = ap.parse_args()
+    lengths = [float(x) for x in args.scale.split(",")]
+    if not args.no_scale and max(lengths) > MAX_DURATION_S:
+        ap.error(f"--scale: {max(lengths):g} s is beyond the simulator's {MAX_DURATION_S:g} s")
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -234,7 +239,7 @@ def main() -> None:
         side_by_side({"base": base, "new": REPO}, run, duration,
                      [b for b in args.backends.split(",") if b], tmp, args.repeat)
         if not args.no_scale:
-            scale_table(REPO, cache, [float(x) for x in args.scale.split(",")],
+            scale_table(REPO, cache, lengths,
                         [b for b in args.scale_backends.split(",") if b], tmp)
     print(f"\nload average (1 min) {os.getloadavg()[0]:.1f}")
 
