@@ -12,9 +12,7 @@ import hashlib
 
 from agrinav.console import EXIT_FAILED, EXIT_OK, summary, warn
 from agrinav.errors import InputError
-from agrinav.pipeline.names import BACKENDS
-from compare.commands.compare import _positive, backend_list
-from compare.metrics import DEFAULT_SIGMA_S
+from compare.commands.compare import _positive, add_scoring_arguments, backend_list
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,20 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "command again (after Ctrl-C, a kill or a lost machine) does only what is missing.",
     )
     p.add_argument("runs", nargs="+", metavar="RUN", help="run files, folders or globs")
-    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--backends", nargs="+", default=list(BACKENDS), metavar="NAME",
-                   help=f"back ends to run ({', '.join(BACKENDS)}; default all; gps is "
-                   "always scored)")
-    p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA_S, metavar="S",
-                   help=f"relative-path smoothing sigma, s (default {DEFAULT_SIGMA_S:g})")
-    p.add_argument("--lag", type=float, default=None, metavar="S",
-                   help="fixed-lag window of 'fg', s (default: the smoother's own)")
-    p.add_argument("--calibration", metavar="FILE", default=None,
-                   help="calibration JSON for every run (default: each run's stored one, "
-                   "else its magnetometer is calibrated on the run itself)")
-    p.add_argument("--crs", default=None, metavar="CRS",
-                   help="global frame, any projected CRS (default: the UTM zone of each "
-                   "run's first fix)")
+    add_scoring_arguments(
+        p, calibration_help="calibration JSON for every run (default: each run's stored one, "
+        "else its magnetometer is calibrated on the run itself)",
+        crs_help="global frame, any projected CRS (default: the UTM zone of each run's first "
+        "fix)")
     p.add_argument("--workers", type=int, default=default_workers(), metavar="N",
                    help="processes on this machine (default: the core count, "
                    f"{default_workers()} here)")

@@ -37,6 +37,23 @@ def _positive(name: str, value: float | None) -> None:
         raise InputError(f"{name} must be a positive number, got {value:g}")
 
 
+def add_scoring_arguments(p: argparse.ArgumentParser, calibration_help: str,
+                          crs_help: str) -> None:
+    """The options every scoring command shares (compare, batch): -o, --backends, --sigma,
+    --lag, --calibration and --crs (the last two worded for one run or many)."""
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), metavar="NAME",
+                   help=f"back ends to run ({', '.join(BACKENDS)}; default all; gps is "
+                   "always scored)")
+    p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA_S, metavar="S",
+                   help=f"relative-path Gaussian smoothing sigma, s (default "
+                   f"{DEFAULT_SIGMA_S:g})")
+    p.add_argument("--lag", type=float, default=None, metavar="S",
+                   help="fixed-lag window of 'fg', s (default: the smoother's own)")
+    p.add_argument("--calibration", metavar="FILE", default=None, help=calibration_help)
+    p.add_argument("--crs", default=None, metavar="CRS", help=crs_help)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "compare",
@@ -49,20 +66,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "simulate the paper's drives and compare against the paper's Table III.",
     )
     p.add_argument("run", nargs="?", metavar="RUN.mcap", help="the run to compare")
-    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), metavar="NAME",
-                   help=f"back ends to run ({', '.join(BACKENDS)}; default all; gps is "
-                   "always scored)")
-    p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA_S, metavar="S",
-                   help=f"relative-path Gaussian smoothing sigma, s (default "
-                   f"{DEFAULT_SIGMA_S:g})")
-    p.add_argument("--lag", type=float, default=None, metavar="S",
-                   help="fixed-lag window of 'fg', s (default: the smoother's own)")
-    p.add_argument("--calibration", metavar="FILE", default=None,
-                   help="calibration JSON (agrinav calibrate); default: the run's stored one, "
-                   "else the magnetometer is calibrated on the run itself")
-    p.add_argument("--crs", default=None, metavar="CRS",
-                   help="global frame, any projected CRS (default: UTM zone of the first fix)")
+    add_scoring_arguments(
+        p, calibration_help="calibration JSON (agrinav calibrate); default: the run's stored "
+        "one, else the magnetometer is calibrated on the run itself",
+        crs_help="global frame, any projected CRS (default: UTM zone of the first fix)")
     p.add_argument("--scenarios", nargs="+", metavar="NAME", default=None,
                    help="instead of RUN: simulate these drives ('all' = parallel-i "
                    "parallel-ii around-field random road outage-60s, the last being "
